@@ -1,0 +1,1 @@
+"""Benchmarks that print numbers: `python -m unizero_mt.bench {model,search,collect,train,gpu}`."""

@@ -1,0 +1,223 @@
+"""Typed configuration: one dataclass per part of the system, defaults are the paper's values.
+
+The Hydra tree under ``conf/`` mirrors these classes (``tasks/``, ``model/``, ``experiment/``);
+``validate`` checks what the types cannot and raises ``ConfigError`` naming the offending key.
+References: UniZero appendix B.4 (table "UniZero Key Hyperparameters") and, for multitask,
+section 4.3 / appendix C (encoder channels 256, nlayer 12, nhead 12, task_batch_size 32).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+from omegaconf import MISSING
+
+
+class LatentNorm(str, Enum):
+    simnorm = "simnorm"
+    softmax = "softmax"
+    sigmoid = "sigmoid"
+    none = "none"
+
+
+class HeadSharing(str, Enum):
+    per_task = "per_task"
+    shared = "shared"
+
+
+class TargetUpdate(str, Enum):
+    soft = "soft"
+    hard = "hard"
+    none = "none"
+
+
+class WandbMode(str, Enum):
+    disabled = "disabled"
+    offline = "offline"
+    online = "online"
+
+
+class EnvBackend(str, Enum):
+    ale_vector = "ale_vector"  # ale_py's native multithreaded AtariVectorEnv
+    gym_sync = "gym_sync"  # gymnasium SyncVectorEnv over AtariPreprocessing
+
+
+@dataclass
+class TasksConfig:
+    """Which games are trained together; ``full_action_space`` gives all games the 18 actions."""
+
+    name: str = MISSING
+    games: list[str] = MISSING
+    full_action_space: bool = True
+
+
+@dataclass
+class EnvConfig:
+    """Atari-100k protocol (appendix A/B.4)."""
+
+    backend: EnvBackend = EnvBackend.ale_vector
+    num_envs: int = 8  # per task
+    frame_skip: int = 4
+    screen_size: int = 64
+    noop_max: int = 30
+    max_episode_frames: int = 108_000
+    episodic_life: bool = True  # life loss ends the training episode (not the reported one)
+    clip_rewards: bool = True  # training reward only; reported returns are unclipped
+    num_threads: int = 1  # ALE threads per task's vector env
+
+
+@dataclass
+class ModelConfig:
+    """World model (section 3.2, appendix B.2); multitask size of section 4.3."""
+
+    latent_dim: int = 768
+    nlayer: int = 12
+    nhead: int = 12
+    dropout: float = 0.1
+    encoder_channels: int = 256
+    encoder_res_blocks: int = 1
+    latent_norm: LatentNorm = LatentNorm.simnorm
+    simnorm_dim: int = 8
+    simnorm_temperature: float = 1.0
+    head_hidden: int = 768
+    heads: HeadSharing = HeadSharing.per_task
+    support_bins: int = 101  # value/reward categorical support (-50..50 after h(x))
+    support_eps: float = 0.001
+
+
+@dataclass
+class SearchConfig:
+    """MCTS (appendix B.1.1, table B.4)."""
+
+    num_simulations: int = 50
+    c1: float = 1.25
+    c2: float = 19652.0
+    dirichlet_alpha: float = 0.3
+    noise_weight: float = 0.25
+    temperature: float = 0.25
+    discount: float = 0.997
+    infer_context: int = 4  # H_infer: steps of KV context per env slot
+
+
+@dataclass
+class TrainConfig:
+    """Learner and loop (eq. 3, algorithm 1, table B.4)."""
+
+    env_steps: int = 400_000  # per task
+    horizon: int = 10  # H, training context length
+    task_batch_size: int = 32
+    td_steps: int = 5
+    discount: float = 0.997
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 5.0
+    replay_ratio: float = 0.25  # updates per collected env step (all tasks together)
+    reanalyze_fraction: float = 0.02  # 1/50 of sampled windows get a fresh search
+    target: TargetUpdate = TargetUpdate.soft
+    target_momentum: float = 0.05
+    hard_update_interval: int = 100
+    latent_coef: float = 10.0
+    reward_coef: float = 1.0
+    policy_coef: float = 1.0
+    value_coef: float = 0.5
+    entropy_coef: float = 1e-4
+    buffer_capacity: int = 100_000  # transitions per task (paper: 1M, which does not fit 8 tasks in RAM)
+    game_segment_length: int = 400
+    warmup_env_steps: int = 2_000  # per task, collected before the first update
+    collect_steps_per_iter: int = 400  # env steps per env between update phases
+    checkpoint_interval: int = 20_000  # env steps per task
+    device: str = "auto"
+    seed: int = 0
+    resume: bool = True
+
+
+@dataclass
+class EvalConfig:
+    interval: int = 20_000  # env steps per task
+    episodes: int = 8  # per task
+    max_episode_steps: int = 27_000  # agent steps (108k frames / frame skip 4)
+
+
+@dataclass
+class LoggingConfig:
+    wandb: WandbMode = WandbMode.disabled
+    wandb_project: str = "unizero-mt"
+    progress_interval_s: float = 10.0
+
+
+@dataclass
+class Config:
+    tasks: TasksConfig = field(default_factory=TasksConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+
+
+class ConfigError(ValueError):
+    """A user error in the configuration; the message names the key."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(f"{key}: {message}")
+        self.key = key
+
+
+_POSITIVE_INTS = {
+    "env.num_envs", "env.frame_skip", "env.screen_size", "env.max_episode_frames", "env.num_threads",
+    "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.simnorm_dim",
+    "model.head_hidden", "model.support_bins",
+    "search.num_simulations", "search.infer_context",
+    "train.env_steps", "train.horizon", "train.task_batch_size", "train.td_steps", "train.buffer_capacity",
+    "train.game_segment_length", "train.collect_steps_per_iter", "train.checkpoint_interval",
+    "train.hard_update_interval",
+    "eval.interval", "eval.episodes", "eval.max_episode_steps",
+}
+_POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2"}
+_UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
+                  "train.reanalyze_fraction", "model.dropout"}
+
+
+def _get(cfg: Any, dotted: str) -> Any:
+    node = cfg
+    for part in dotted.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def validate(cfg: Any) -> None:
+    """Check cross-field constraints and value ranges; raise ``ConfigError`` on the first problem."""
+    from unizero_mt.tasks.registry import check_games
+
+    for key in sorted(_POSITIVE_INTS):
+        if _get(cfg, key) <= 0:
+            raise ConfigError(key, f"must be a positive integer, got {_get(cfg, key)}")
+    for key in sorted(_POSITIVE_FLOATS):
+        if not _get(cfg, key) > 0:
+            raise ConfigError(key, f"must be positive, got {_get(cfg, key)}")
+    for key in sorted(_UNIT_INTERVAL):
+        if not 0 <= _get(cfg, key) <= 1:
+            raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
+    for key in ("train.warmup_env_steps", "search.c1", "search.dirichlet_alpha", "train.weight_decay"):
+        if _get(cfg, key) < 0:
+            raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
+    m = cfg.model
+    if m.latent_dim % m.nhead:
+        raise ConfigError("model.nhead", f"{m.nhead} does not divide model.latent_dim={m.latent_dim}")
+    if m.latent_dim % m.simnorm_dim:
+        raise ConfigError("model.simnorm_dim", f"{m.simnorm_dim} does not divide model.latent_dim={m.latent_dim}")
+    if m.support_bins % 2 == 0:
+        raise ConfigError("model.support_bins", f"must be odd (symmetric around 0), got {m.support_bins}")
+    if cfg.search.infer_context >= cfg.train.horizon:
+        raise ConfigError("search.infer_context",
+                          f"{cfg.search.infer_context} must be smaller than train.horizon={cfg.train.horizon}")
+    if cfg.train.td_steps > cfg.train.game_segment_length:
+        raise ConfigError("train.td_steps", "must not exceed train.game_segment_length")
+    if len(cfg.tasks.games) == 0:
+        raise ConfigError("tasks.games", "is empty")
+    check_games(list(cfg.tasks.games))
+    device = str(cfg.train.device)
+    if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
+        raise ConfigError("train.device", f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")

@@ -1,0 +1,1 @@
+"""Batched MCTS in the learned latent space."""

@@ -1,0 +1,40 @@
+"""The contract between the search and a world model.
+
+The search never sees latents or KV caches: the model keeps them on its own device, indexed
+by (root, node id), and the search only passes node ids and actions. Node 0 of every tree is
+the root; node ``k`` (1 <= k <= num_simulations) is created by the k-th simulation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+
+@dataclass
+class NodeEval:
+    """What the model says about a batch of freshly evaluated nodes (one per root)."""
+
+    reward: torch.Tensor  # [R] float, predicted reward on the edge into the node (0 for roots)
+    prior_logits: torch.Tensor  # [R, A] float, policy logits at the node
+    value: torch.Tensor  # [R] float, scalar value estimate at the node
+
+    def __post_init__(self) -> None:
+        r = self.prior_logits.shape[0]
+        assert self.reward.shape == (r,) and self.value.shape == (r,), (
+            f"NodeEval shapes: reward {tuple(self.reward.shape)}, value {tuple(self.value.shape)}, "
+            f"prior_logits {tuple(self.prior_logits.shape)}")
+
+
+class SearchSession(Protocol):
+    """A model-side tree store for one batched search."""
+
+    max_depth: int  # nodes at this depth are leaves: the search never expands below them
+
+    def expand(self, parent: torch.Tensor, action: torch.Tensor, node: torch.Tensor) -> NodeEval:
+        """Evaluate child ``node`` [R] reached from ``parent`` [R] by ``action`` [R] (all long, on device).
+
+        Stores the child's state (latent, KV) under ``node`` so later expansions can descend from it.
+        """
+        ...

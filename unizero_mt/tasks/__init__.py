@@ -1,0 +1,1 @@
+"""Tasks: the game registry with reference scores, suites, and environment factories."""

@@ -1,0 +1,79 @@
+"""Atari-100k games, their random and human reference scores, and the task suites.
+
+Scores are the paper's Atari-100k table (appendix D, "Random" and "Human" columns).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GameInfo:
+    name: str  # CamelCase, as in `ALE/<name>-v5`
+    ale_id: str  # snake_case ROM name used by ale_py's vector env
+    random_score: float
+    human_score: float
+
+
+def _game(name: str, ale_id: str, random_score: float, human_score: float) -> GameInfo:
+    return GameInfo(name, ale_id, random_score, human_score)
+
+
+GAMES: dict[str, GameInfo] = {g.name: g for g in [
+    _game("Alien", "alien", 227.8, 7127.7),
+    _game("Amidar", "amidar", 5.8, 1719.5),
+    _game("Assault", "assault", 222.4, 742.0),
+    _game("Asterix", "asterix", 210.0, 8503.3),
+    _game("BankHeist", "bank_heist", 14.2, 753.1),
+    _game("BattleZone", "battle_zone", 2360.0, 37187.5),
+    _game("Boxing", "boxing", 0.1, 12.1),
+    _game("Breakout", "breakout", 1.7, 30.5),
+    _game("ChopperCommand", "chopper_command", 811.0, 7387.8),
+    _game("CrazyClimber", "crazy_climber", 10780.5, 35829.4),
+    _game("DemonAttack", "demon_attack", 152.1, 1971.0),
+    _game("Freeway", "freeway", 0.0, 29.6),
+    _game("Frostbite", "frostbite", 65.2, 4334.7),
+    _game("Gopher", "gopher", 257.6, 2412.5),
+    _game("Hero", "hero", 1027.0, 30826.4),
+    _game("Jamesbond", "jamesbond", 29.0, 302.8),
+    _game("Kangaroo", "kangaroo", 52.0, 3035.0),
+    _game("Krull", "krull", 1598.0, 2665.5),
+    _game("KungFuMaster", "kung_fu_master", 258.5, 22736.3),
+    _game("MsPacman", "ms_pacman", 307.3, 6951.6),
+    _game("Pong", "pong", -20.7, 14.6),
+    _game("PrivateEye", "private_eye", 24.9, 69571.3),
+    _game("Qbert", "qbert", 163.9, 13455.0),
+    _game("RoadRunner", "road_runner", 11.5, 7845.0),
+    _game("Seaquest", "seaquest", 68.4, 42054.7),
+    _game("UpNDown", "up_n_down", 533.4, 11693.2),
+]}
+
+SUITES: dict[str, list[str]] = {
+    "atari8": ["Alien", "Boxing", "ChopperCommand", "Hero", "MsPacman", "Pong", "RoadRunner", "Seaquest"],
+    "atari26": list(GAMES),
+}
+
+
+class UnknownGameError(ValueError):
+    pass
+
+
+def check_games(games: list[str]) -> None:
+    """Raise a ConfigError naming the first game that is not in the registry."""
+    from unizero_mt.config import ConfigError
+
+    for game in games:
+        if game not in GAMES:
+            raise ConfigError("tasks.games", f"unknown game {game!r}; known: {', '.join(GAMES)}")
+    if len(set(games)) != len(games):
+        raise ConfigError("tasks.games", f"lists a game twice: {games}")
+
+
+def human_normalized_score(game: str, score: float | np.ndarray) -> float | np.ndarray:
+    """(score - random) / (human - random), with the paper's reference scores."""
+    if game not in GAMES:
+        raise UnknownGameError(f"unknown game {game!r}")
+    info = GAMES[game]
+    return (score - info.random_score) / (info.human_score - info.random_score)
