@@ -1,0 +1,1 @@
+"""Analysis of run folders: loading, human-normalized scores, curves, scaling plots, t-SNE."""

@@ -1,0 +1,226 @@
+"""Load run folders (one, many, or a sweep) into tidy pandas DataFrames.
+
+Everything is read from the run folders alone: `run.json` for the run's identity,
+`config.yaml` as a fallback for fields run.json lacks, `metrics/eval.csv` for scores.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from unizero_mt.tasks.registry import GAMES, human_normalized_score
+
+RUN_FILE = "run.json"
+CONFIG_FILE = "config.yaml"
+EVAL_FILE = "metrics/eval.csv"
+TRAIN_FILE = "metrics/train.csv"
+MANIFEST_FILE = "manifest.json"
+
+EVAL_COLUMNS = ["env_steps", "task", "return_mean", "return_std", "episodes",
+                "normalized_score", "updates", "wall_time_s"]
+TRAIN_COLUMNS = ["update", "env_steps", "task", "loss_total", "loss_latent", "loss_reward",
+                 "loss_policy", "loss_value", "policy_entropy"]
+RUN_COLUMNS = ["run", "nlayer", "params", "seed", "suite"]
+
+# run.json field -> dotted config.yaml key used when run.json lacks it
+_CONFIG_FALLBACK = {"nlayer": "model.nlayer", "seed": "train.seed",
+                    "suite": "tasks.name", "games": "tasks.games"}
+
+
+class RunLoadError(ValueError):
+    """A run folder is missing a file or holds one that cannot be read; the message names it."""
+
+
+@dataclass
+class Runs:
+    """Loaded runs: `runs` has one row per run, `eval` one row per run, task and eval point."""
+
+    runs: pd.DataFrame
+    eval: pd.DataFrame
+    manifests: dict[str, dict[str, Any]]
+
+
+def find_run_dirs(root: str | Path) -> list[Path]:
+    """Every folder at or below `root` that holds a run.json, sorted by path."""
+    root = Path(root)
+    if not root.is_dir():
+        raise RunLoadError(f"{root}: not a directory")
+    if (root / RUN_FILE).is_file():
+        return [root]
+    return sorted(p.parent for p in root.rglob(RUN_FILE))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunLoadError(f"{path}: file is missing") from None
+    except json.JSONDecodeError as e:
+        raise RunLoadError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise RunLoadError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _read_config(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / CONFIG_FILE
+    if not path.is_file():
+        return {}
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise RunLoadError(f"{path}: not valid YAML ({e})") from None
+    return data if isinstance(data, dict) else {}
+
+
+def _dotted(config: dict[str, Any], key: str) -> Any:
+    node: Any = config
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def load_run_info(run_dir: str | Path) -> dict[str, Any]:
+    """One run's identity and progress from run.json, completed from config.yaml."""
+    run_dir = Path(run_dir)
+    path = run_dir / RUN_FILE
+    info = _read_json(path)
+    config = _read_config(run_dir)
+    for field, key in _CONFIG_FALLBACK.items():
+        if info.get(field) is None:
+            info[field] = _dotted(config, key)
+    missing = [f for f in ("nlayer", "params", "seed") if info.get(f) is None]
+    if missing:
+        raise RunLoadError(f"{path}: missing {', '.join(missing)} (not in {CONFIG_FILE} either)")
+    env_steps = info.get("env_steps") or {}
+    if not isinstance(env_steps, dict):
+        raise RunLoadError(f"{path}: env_steps must map game to steps, got {env_steps!r}")
+    return {
+        "run": str(info.get("name") or run_dir.name),
+        "nlayer": int(info["nlayer"]),
+        "params": int(info["params"]),
+        "seed": int(info["seed"]),
+        "suite": str(info.get("suite") or ""),
+        "games": list(info.get("games") or []),
+        "status": str(info.get("status") or "unknown"),
+        "env_steps_total": int(sum(env_steps.values())),
+        "updates": info.get("updates"),
+        "wall_time_s": info.get("wall_time_s"),
+        "last_normalized_mean": info.get("last_normalized_mean"),
+        "code_version": info.get("code_version"),
+        "started": info.get("started"),
+        "updated": info.get("updated"),
+        "path": str(run_dir),
+    }
+
+
+def _read_csv(path: Path, columns: list[str]) -> pd.DataFrame:
+    try:
+        df = pd.read_csv(path)
+    except FileNotFoundError:
+        raise RunLoadError(f"{path}: file is missing") from None
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame(columns=columns)
+    except pd.errors.ParserError as e:
+        raise RunLoadError(f"{path}: not a readable CSV ({e})") from None
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise RunLoadError(f"{path}: missing column(s) {', '.join(missing)}")
+    return df
+
+
+def _normalize(task: pd.Series, returns: pd.Series, given: pd.Series) -> pd.Series:
+    """The file's normalized score, filled from the game registry where the file has none."""
+    computed = [human_normalized_score(t, r) if t in GAMES else np.nan
+                for t, r in zip(task, returns)]
+    return given.astype(float).fillna(pd.Series(computed, index=given.index, dtype=float))
+
+
+def load_eval(run_dir: str | Path, info: dict[str, Any] | None = None) -> pd.DataFrame:
+    """One run's eval rows, tagged with the run's identity columns."""
+    run_dir = Path(run_dir)
+    info = info or load_run_info(run_dir)
+    path = run_dir / EVAL_FILE
+    if not path.is_file() and info["status"] == "running":
+        warnings.warn(f"{path}: no eval rows yet (run is still running)", stacklevel=2)
+        df = pd.DataFrame(columns=EVAL_COLUMNS)
+    else:
+        df = _read_csv(path, EVAL_COLUMNS)
+    for col in ("env_steps", "return_mean", "normalized_score"):
+        converted = pd.to_numeric(df[col], errors="coerce")
+        if converted[df[col].notna()].isna().any():
+            raise RunLoadError(f"{path}: column {col} holds non-numeric values")
+        df[col] = converted
+    if df["env_steps"].isna().any():
+        raise RunLoadError(f"{path}: column env_steps has empty values")
+    df = df.rename(columns={"return_mean": "return"})
+    df["normalized_score"] = _normalize(df["task"], df["return"], df["normalized_score"])
+    for col in reversed(RUN_COLUMNS):
+        df.insert(0, col, info[col])
+    df["task"] = df["task"].astype(str)
+    return df.sort_values(["task", "env_steps"], ignore_index=True)
+
+
+def load_train(run_dir: str | Path) -> pd.DataFrame:
+    """One run's training-loss rows (task is a game or "all"), tagged with the run's identity."""
+    run_dir = Path(run_dir)
+    info = load_run_info(run_dir)
+    df = _read_csv(run_dir / TRAIN_FILE, TRAIN_COLUMNS)
+    for col in reversed(RUN_COLUMNS):
+        df.insert(0, col, info[col])
+    return df
+
+
+def load_runs(paths: str | Path | Iterable[str | Path]) -> Runs:
+    """Load run folders and sweep folders (searched recursively for run.json) into one `Runs`."""
+    roots = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+    infos: list[dict[str, Any]] = []
+    evals: list[pd.DataFrame] = []
+    manifests: dict[str, dict[str, Any]] = {}
+    seen: dict[str, str] = {}
+    for root in roots:
+        if (root / MANIFEST_FILE).is_file():
+            manifests[str(root)] = _read_json(root / MANIFEST_FILE)
+        run_dirs = find_run_dirs(root)
+        if not run_dirs:
+            raise RunLoadError(f"{root}: no {RUN_FILE} found at or below this folder")
+        for run_dir in run_dirs:
+            info = load_run_info(run_dir)
+            if info["run"] in seen:
+                raise RunLoadError(f"run name {info['run']!r} appears twice: "
+                                   f"{seen[info['run']]} and {run_dir}")
+            seen[info["run"]] = str(run_dir)
+            infos.append(info)
+            evals.append(load_eval(run_dir, info))
+    eval_df = pd.concat(evals, ignore_index=True)
+    eval_df = eval_df.astype({"nlayer": int, "params": int, "seed": int, "env_steps": "int64"})
+    return Runs(runs=pd.DataFrame(infos), eval=eval_df, manifests=manifests)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="Summarize run folders or sweep folders.")
+    parser.add_argument("paths", nargs="+", help="run folders or sweep folders")
+    parser.add_argument("--eval-csv", help="also write the tidy eval rows to this CSV")
+    args = parser.parse_args(argv)
+    loaded = load_runs(args.paths)
+    cols = ["run", "nlayer", "params", "seed", "suite", "status", "env_steps_total",
+            "last_normalized_mean"]
+    print(loaded.runs[cols].to_string(index=False))
+    if args.eval_csv:
+        loaded.eval.to_csv(args.eval_csv, index=False)
+        print(f"wrote {args.eval_csv}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,30 @@
+# Atari suite atari26: one model, per-task heads, 18 actions for every game.
+name: atari26
+games:
+  - Alien
+  - Amidar
+  - Assault
+  - Asterix
+  - BankHeist
+  - BattleZone
+  - Boxing
+  - Breakout
+  - ChopperCommand
+  - CrazyClimber
+  - DemonAttack
+  - Freeway
+  - Frostbite
+  - Gopher
+  - Hero
+  - Jamesbond
+  - Kangaroo
+  - Krull
+  - KungFuMaster
+  - MsPacman
+  - Pong
+  - PrivateEye
+  - Qbert
+  - RoadRunner
+  - Seaquest
+  - UpNDown
+full_action_space: true

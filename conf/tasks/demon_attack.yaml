@@ -1,0 +1,4 @@
+# Single-task DemonAttack: minimal action set (the paper's single-task baseline).
+name: DemonAttack
+games: [DemonAttack]
+full_action_space: false

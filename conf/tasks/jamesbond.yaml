@@ -1,0 +1,4 @@
+# Single-task Jamesbond: minimal action set (the paper's single-task baseline).
+name: Jamesbond
+games: [Jamesbond]
+full_action_space: false

@@ -1,0 +1,4 @@
+# Single-task PrivateEye: minimal action set (the paper's single-task baseline).
+name: PrivateEye
+games: [PrivateEye]
+full_action_space: false

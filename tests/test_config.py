@@ -1,0 +1,58 @@
+"""The Hydra app resolves the paper's configs and rejects bad input with a message naming the key."""
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+
+def run_train(*overrides, tmp_path=None):
+    args = [sys.executable, "-m", "unizero_mt.train", *overrides]
+    if tmp_path is not None:
+        args.append(f"hydra.run.dir={tmp_path}")
+    return subprocess.run(args, capture_output=True, text=True, timeout=120)
+
+
+def test_atari8_resolves_with_paper_defaults():
+    out = run_train("tasks=atari8", "model.nlayer=12", "--cfg", "job")
+    assert out.returncode == 0, out.stderr
+    cfg = yaml.safe_load(out.stdout)
+    assert cfg["tasks"]["games"] == ["Alien", "Boxing", "ChopperCommand", "Hero", "MsPacman", "Pong",
+                                     "RoadRunner", "Seaquest"]
+    assert cfg["model"]["nlayer"] == 12 and cfg["model"]["nhead"] == 12
+    assert cfg["model"]["encoder_channels"] == 256 and cfg["model"]["latent_dim"] == 768
+    assert cfg["train"]["task_batch_size"] == 32 and cfg["tasks"]["full_action_space"] is True
+    assert cfg["search"]["num_simulations"] == 50 and cfg["search"]["c1"] == 1.25
+    assert cfg["train"]["lr"] == 1e-4 and cfg["train"]["target_momentum"] == 0.05
+
+
+def test_atari26_resolves_to_26_games():
+    out = run_train("tasks=atari26", "--cfg", "job")
+    assert out.returncode == 0, out.stderr
+    assert len(yaml.safe_load(out.stdout)["tasks"]["games"]) == 26
+
+
+def test_single_game_uses_minimal_actions():
+    out = run_train("tasks=pong", "model=single", "--cfg", "job")
+    cfg = yaml.safe_load(out.stdout)
+    assert cfg["tasks"]["games"] == ["Pong"] and cfg["tasks"]["full_action_space"] is False
+    assert cfg["model"]["nlayer"] == 2
+
+
+@pytest.mark.parametrize("override, key", [
+    ("tasks=atari9", "tasks/atari9"),
+    ("tasks.games=[Pong,Foo]", "Foo"),
+    ("model.nhead=7", "model.nhead"),
+    ("train.env_steps=0", "train.env_steps"),
+    ("search.num_simulations=-1", "search.num_simulations"),
+    ("env.num_envs=0", "env.num_envs"),
+    ("model.latent_norm=banana", "model.latent_norm"),
+    ("model.bogus=1", "model.bogus"),
+    ("train.target=sometimes", "train.target"),
+])
+def test_bad_config_fails_fast_naming_the_key(override, key, tmp_path):
+    out = run_train(override, tmp_path=tmp_path)
+    assert out.returncode != 0
+    first_lines = "\n".join(out.stderr.strip().splitlines()[:3])
+    assert key in first_lines
+    assert "Traceback" not in out.stderr

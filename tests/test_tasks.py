@@ -1,0 +1,121 @@
+"""Real Atari environments through the project's factory, and the reference-score table."""
+import numpy as np
+import pytest
+
+from unizero_mt.config import EnvBackend, EnvConfig
+from unizero_mt.tasks.atari import FULL_ACTION_SPACE, AtariEnvs
+from unizero_mt.tasks.registry import GAMES, SUITES, human_normalized_score
+
+
+def test_suites():
+    assert len(SUITES["atari26"]) == 26
+    assert SUITES["atari8"] == ["Alien", "Boxing", "ChopperCommand", "Hero", "MsPacman", "Pong",
+                                "RoadRunner", "Seaquest"]
+    assert set(SUITES["atari8"]) <= set(GAMES)
+
+
+@pytest.mark.parametrize("game", SUITES["atari26"])
+def test_every_game_constructs_resets_and_steps(game):
+    envs = AtariEnvs(game, 2, EnvConfig(), full_action_space=True, training=True, seed=0)
+    obs = envs.reset()
+    assert obs.shape == (2, 3, 64, 64) and obs.dtype == np.uint8
+    assert envs.num_actions == FULL_ACTION_SPACE
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        step = envs.step(rng.integers(0, envs.num_actions, 2))
+    assert step.obs.shape == (2, 3, 64, 64) and step.obs.dtype == np.uint8
+    assert step.reward.shape == (2,) and step.terminal.dtype == bool
+    envs.close()
+
+
+def test_minimal_action_set_for_single_task():
+    envs = AtariEnvs("Pong", 1, EnvConfig(), full_action_space=False, training=True, seed=0)
+    assert envs.num_actions == 6
+    envs.close()
+
+
+@pytest.mark.parametrize("backend", list(EnvBackend))
+def test_reward_clipping_and_unclipped_return(backend):
+    envs = AtariEnvs("Breakout", 2, EnvConfig(backend=backend), full_action_space=False, training=True, seed=3)
+    envs.reset()
+    rng = np.random.default_rng(0)
+    raw_sum = np.zeros(2)
+    returns, terminals, ends = [], 0, 0
+    for _ in range(3000):
+        step = envs.step(rng.integers(0, envs.num_actions, 2))
+        raw_sum += step.reward
+        assert np.all(np.abs(step.train_reward) <= 1)
+        np.testing.assert_array_equal(step.train_reward, np.clip(step.reward, -1, 1))
+        terminals += int(step.terminal.sum())
+        ends += int(step.episode_end.sum())
+        for i in np.flatnonzero(step.episode_end):
+            returns.append((step.episode_return[i], raw_sum[i]))
+            raw_sum[i] = 0
+        if len(returns) >= 2:
+            break
+    assert len(returns) >= 2, "random Breakout should end episodes within 3000 steps"
+    for reported, summed in returns:
+        assert reported == pytest.approx(summed)
+    assert terminals > ends, "life loss must be a training terminal in Breakout (5 lives)"
+
+
+def test_life_loss_is_not_terminal_for_evaluation():
+    envs = AtariEnvs("Breakout", 2, EnvConfig(), full_action_space=False, training=False, seed=3)
+    envs.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        step = envs.step(rng.integers(0, envs.num_actions, 2))
+        np.testing.assert_array_equal(step.terminal & ~step.episode_end, False)
+
+
+def test_final_obs_is_last_frame_of_ended_episode():
+    envs = AtariEnvs("Breakout", 1, EnvConfig(), full_action_space=False, training=True, seed=1)
+    envs.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        step = envs.step(rng.integers(0, envs.num_actions, 1))
+        if step.episode_end[0]:
+            assert not np.array_equal(step.final_obs[0], step.obs[0])
+            assert step.episode_length[0] > 0
+            return
+    pytest.fail("no episode ended")
+
+
+def test_no_sticky_actions():
+    from unizero_mt.tasks.atari import _make_single
+
+    env = _make_single("Pong", EnvConfig(), full_action_space=True)
+    assert env.unwrapped.ale.getFloat("repeat_action_probability") == 0.0
+    env.close()
+
+
+def test_seeding_is_reproducible():
+    def rollout():
+        envs = AtariEnvs("MsPacman", 2, EnvConfig(), full_action_space=True, training=True, seed=7)
+        frames = [envs.reset()]
+        for t in range(30):
+            frames.append(envs.step(np.full(2, t % 18)).obs)
+        envs.close()
+        return np.stack(frames)
+
+    np.testing.assert_array_equal(rollout(), rollout())
+
+
+@pytest.mark.parametrize("game, score, expected", [
+    ("Pong", -20.7, 0.0), ("Pong", 14.6, 1.0), ("Alien", 600.0, (600 - 227.8) / (7127.7 - 227.8)),
+    ("Boxing", 7.0, (7 - 0.1) / (12.1 - 0.1)), ("Freeway", 29.6, 1.0),
+])
+def test_human_normalized_score(game, score, expected):
+    assert human_normalized_score(game, score) == pytest.approx(expected)
+
+
+def test_paper_unizero_median_from_its_table():
+    unizero = {"Alien": 600, "Amidar": 96, "Assault": 608, "Asterix": 1216, "BankHeist": 400,
+               "BattleZone": 11410, "Boxing": 7, "Breakout": 8, "ChopperCommand": 2205, "CrazyClimber": 13666,
+               "DemonAttack": 991, "Freeway": 10, "Frostbite": 310, "Gopher": 853, "Hero": 2005,
+               "Jamesbond": 405, "Kangaroo": 1885, "Krull": 4484, "KungFuMaster": 11400, "MsPacman": 900,
+               "Pong": -10, "PrivateEye": 500, "Qbert": 1056, "RoadRunner": 1100, "Seaquest": 620,
+               "UpNDown": 2823}
+    scores = np.array([human_normalized_score(g, s) for g, s in unizero.items()])
+    assert np.median(scores) == pytest.approx(0.22, abs=0.005)
+    assert scores.mean() == pytest.approx(0.39, abs=0.06)  # the paper rounds per-game scores

@@ -1,0 +1,25 @@
+"""Hydra plumbing shared by the entry points: schema registration and user-error reporting."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from unizero_mt.config import Config, ConfigError, validate
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+ConfigStore.instance().store(name="base_config", node=Config)
+
+
+def to_typed(cfg: DictConfig) -> Config:
+    """Resolve and validate; a user error exits 2 with one line naming the key."""
+    try:
+        typed: Config = OmegaConf.to_object(cfg)  # type: ignore[assignment]
+        validate(typed)
+    except ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        sys.exit(2)
+    return typed

@@ -1,0 +1,129 @@
+"""Vectorized Atari environments for one game, following the Atari-100k protocol.
+
+Each ``AtariEnvs`` steps ``num_envs`` copies of one game as a batch and hides backend
+differences behind one ``EnvStep``: (3, 64, 64) uint8 RGB frames, frame skip 4, no sticky
+actions, up to 30 no-op starts, a 108k-frame cap, the unclipped reward and its clipped
+training version, life loss as a training-only terminal, and auto-reset in the same step
+(the frame that ended an episode is returned separately as ``final_obs``).
+
+Two backends: ale_py's native multithreaded ``AtariVectorEnv`` (default: fastest measured
+here) and gymnasium's ``SyncVectorEnv`` over ``AtariPreprocessing``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from unizero_mt.config import EnvBackend, EnvConfig
+from unizero_mt.tasks.registry import GAMES
+
+FULL_ACTION_SPACE = 18
+
+
+@dataclass
+class EnvStep:
+    obs: np.ndarray  # [N, 3, 64, 64] uint8, the frame to act on next (already reset where an episode ended)
+    reward: np.ndarray  # [N] float32, unclipped game reward
+    train_reward: np.ndarray  # [N] float32, clipped to [-1, 1] when configured
+    terminal: np.ndarray  # [N] bool, no bootstrap past this step (game over, or life loss in training)
+    episode_end: np.ndarray  # [N] bool, the game episode ended (game over or truncation); obs is a reset frame
+    truncated: np.ndarray  # [N] bool, episode cut by the frame cap
+    final_obs: np.ndarray  # [N, 3, 64, 64] uint8, the last frame of an ended episode (obs where none ended)
+    episode_return: np.ndarray  # [N] float64, unclipped return of the ended episode (nan elsewhere)
+    episode_length: np.ndarray  # [N] int64, agent steps of the ended episode (0 elsewhere)
+
+
+def _to_chw(frames: np.ndarray) -> np.ndarray:
+    """[N, (1,) H, W, 3] -> [N, 3, H, W], contiguous uint8."""
+    if frames.ndim == 5:
+        frames = frames[:, 0]
+    return np.ascontiguousarray(frames.transpose(0, 3, 1, 2))
+
+
+class AtariEnvs:
+    """``num_envs`` copies of one Atari game, stepped as one batch."""
+
+    def __init__(self, game: str, num_envs: int, cfg: EnvConfig, *, full_action_space: bool,
+                 training: bool, seed: int):
+        if game not in GAMES:
+            raise ValueError(f"unknown game {game!r}")
+        self.game = game
+        self.num_envs = num_envs
+        self.training = training
+        self.life_loss_terminal = training and cfg.episodic_life
+        self.clip_rewards = cfg.clip_rewards
+        self._seed = seed
+        self._backend = EnvBackend(cfg.backend)
+        if self._backend is EnvBackend.ale_vector:
+            from ale_py.vector_env import AtariVectorEnv
+
+            self._env = AtariVectorEnv(
+                GAMES[game].ale_id, num_envs, num_threads=cfg.num_threads,
+                img_height=cfg.screen_size, img_width=cfg.screen_size, grayscale=False, stack_num=1,
+                frameskip=cfg.frame_skip, maxpool=True, noop_max=cfg.noop_max,
+                max_num_frames_per_episode=cfg.max_episode_frames, repeat_action_probability=0.0,
+                full_action_space=full_action_space, episodic_life=False, life_loss_info=False,
+                reward_clipping=False, use_fire_reset=False, autoreset_mode="SameStep",
+            )
+        else:
+            self._env = gym.vector.SyncVectorEnv(
+                [lambda: _make_single(game, cfg, full_action_space) for _ in range(num_envs)],
+                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+            )
+        self.num_actions = int(self._env.single_action_space.n)
+        self._returns = np.zeros(num_envs)
+        self._lengths = np.zeros(num_envs, dtype=np.int64)
+        self._lives = np.zeros(num_envs, dtype=np.int64)
+        self._started = False
+
+    def reset(self) -> np.ndarray:
+        """Reset all envs; only the first call seeds (reseeding reloads the ROM, ~150 ms)."""
+        obs, info = self._env.reset(seed=None if self._started else self._seed)
+        self._started = True
+        self._returns[:] = 0
+        self._lengths[:] = 0
+        self._lives[:] = np.asarray(info["lives"])
+        return _to_chw(obs)
+
+    def step(self, actions: np.ndarray) -> EnvStep:
+        obs, reward, terminated, truncated, info = self._env.step(np.asarray(actions, dtype=np.int64))
+        reward = np.asarray(reward, dtype=np.float32)
+        terminated = np.asarray(terminated, dtype=bool)
+        truncated = np.asarray(truncated, dtype=bool)
+        episode_end = terminated | truncated
+        lives = np.asarray(info["lives"])
+        life_lost = (lives < self._lives) & ~episode_end
+        self._returns += reward
+        self._lengths += 1
+        episode_return = np.where(episode_end, self._returns, np.nan)
+        episode_length = np.where(episode_end, self._lengths, 0)
+        self._returns[episode_end] = 0
+        self._lengths[episode_end] = 0
+        self._lives = lives
+        obs = _to_chw(obs)
+        final_obs = obs
+        if episode_end.any():
+            final_obs = obs.copy()
+            final = _to_chw(np.asarray(info["final_obs"])[episode_end] if self._backend is EnvBackend.ale_vector
+                            else np.stack(info["final_obs"][episode_end]))
+            final_obs[episode_end] = final
+        terminal = terminated | (life_lost if self.life_loss_terminal else False)
+        train_reward = np.clip(reward, -1.0, 1.0) if self.clip_rewards else reward
+        return EnvStep(obs, reward, train_reward, terminal, episode_end, truncated, final_obs,
+                       episode_return, episode_length)
+
+    def close(self) -> None:
+        self._env.close()
+
+
+def _make_single(game: str, cfg: EnvConfig, full_action_space: bool) -> gym.Env:
+    import ale_py
+
+    gym.register_envs(ale_py)
+    env = gym.make(f"ALE/{game}-v5", frameskip=1, repeat_action_probability=0.0,
+                   full_action_space=full_action_space, max_num_frames_per_episode=cfg.max_episode_frames)
+    return gym.wrappers.AtariPreprocessing(env, noop_max=cfg.noop_max, frame_skip=cfg.frame_skip,
+                                           screen_size=cfg.screen_size, grayscale_obs=False,
+                                           terminal_on_life_loss=False)
