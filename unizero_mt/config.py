@@ -123,9 +123,8 @@ class TrainConfig:
     value_coef: float = 0.5
     entropy_coef: float = 1e-4
     buffer_capacity: int = 100_000  # transitions per task (paper: 1M, which does not fit 8 tasks in RAM)
-    game_segment_length: int = 400
     warmup_env_steps: int = 2_000  # per task, collected before the first update
-    collect_steps_per_iter: int = 400  # env steps per env between update phases
+    collect_steps_per_iter: int = 400  # batched steps (every env of every task once) between update phases
     checkpoint_interval: int = 20_000  # env steps per task
     device: str = "auto"
     seed: int = 0
@@ -171,7 +170,7 @@ _POSITIVE_INTS = {
     "model.head_hidden", "model.support_bins",
     "search.num_simulations", "search.infer_context",
     "train.env_steps", "train.horizon", "train.task_batch_size", "train.td_steps", "train.buffer_capacity",
-    "train.game_segment_length", "train.collect_steps_per_iter", "train.checkpoint_interval",
+    "train.collect_steps_per_iter", "train.checkpoint_interval",
     "train.hard_update_interval",
     "eval.interval", "eval.episodes", "eval.max_episode_steps",
 }
@@ -213,8 +212,6 @@ def validate(cfg: Any) -> None:
     if cfg.search.infer_context >= cfg.train.horizon:
         raise ConfigError("search.infer_context",
                           f"{cfg.search.infer_context} must be smaller than train.horizon={cfg.train.horizon}")
-    if cfg.train.td_steps > cfg.train.game_segment_length:
-        raise ConfigError("train.td_steps", "must not exceed train.game_segment_length")
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
     check_games(list(cfg.tasks.games))

@@ -1,0 +1,122 @@
+"""n-step value targets and the averaged multitask loss against hand computations."""
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from unizero_mt.learn.losses import LossCoefficients, LossInputs, unizero_loss
+from unizero_mt.learn.targets import n_step_value_targets
+
+G = 0.9
+
+
+def rows(values, dtype=torch.float32):
+    return torch.tensor([values], dtype=dtype)
+
+
+def test_n_step_target_plain_bootstrap():
+    # H=2, n=2: W=4 rows, no episode end. bootstrap holds V(row 2), V(row 3).
+    r = rows([1.0, 2.0, 3.0, 4.0])
+    false = rows([False] * 4, torch.bool)
+    true = rows([True] * 4, torch.bool)
+    target, mask = n_step_value_targets(r, false, true, true, torch.tensor([[10.0, 20.0]]), 2, G, 2)
+    assert target[0, 0].item() == pytest.approx(1 + G * 2 + G ** 2 * 10)
+    assert target[0, 1].item() == pytest.approx(2 + G * 3 + G ** 2 * 20)
+    assert mask.all()
+
+
+def test_n_step_target_stops_at_terminal():
+    r = rows([1.0, 2.0, 3.0, 4.0, 5.0])
+    terminal = rows([False, True, False, False, False], torch.bool)
+    true = rows([True] * 5, torch.bool)
+    # H=2, n=3: V rows 3, 4
+    target, mask = n_step_value_targets(r, terminal, true, true, torch.tensor([[10.0, 20.0]]), 3, G, 2)
+    assert target[0, 0].item() == pytest.approx(1 + G * 2)  # terminal after step 1: no bootstrap
+    assert target[0, 1].item() == pytest.approx(2.0)
+    assert mask.all()
+
+
+def test_n_step_target_truncation_bootstraps_from_final_frame():
+    # rows: 0,1,2 actions; row 3 final frame of a truncated episode; row 4.. next episode.
+    r = rows([1.0, 2.0, 3.0, 0.0, 7.0, 7.0])
+    terminal = rows([False] * 6, torch.bool)
+    has_action = rows([True, True, True, False, True, True], torch.bool)
+    same = rows([True, True, True, True, False, False], torch.bool)
+    # H=3, n=3: bootstrap rows 3, 4, 5 -> V(row 3) = 10 is the final frame's value
+    target, mask = n_step_value_targets(r, terminal, has_action, same, torch.tensor([[10.0, 99.0, 99.0]]), 3, G, 3)
+    assert target[0, 0].item() == pytest.approx(1 + G * 2 + G ** 2 * 3 + G ** 3 * 10)
+    # step 1 reaches the final frame at row 3 after 2 rewards; its value is available (row 3 >= n)
+    assert target[0, 1].item() == pytest.approx(2 + G * 3 + G ** 2 * 10)
+    assert target[0, 2].item() == pytest.approx(3 + G * 10)
+    assert mask.all()
+
+
+def test_n_step_target_masks_truncation_before_bootstrap_rows():
+    r = rows([1.0, 0.0, 5.0, 5.0, 5.0])
+    has_action = rows([True, False, True, True, True], torch.bool)
+    same = rows([True, True, False, False, False], torch.bool)
+    false = rows([False] * 5, torch.bool)
+    # H=2, n=3: final frame at row 1 < n, its value is not computed -> masked
+    target, mask = n_step_value_targets(r, false, has_action, same, torch.tensor([[0.0, 0.0]]), 3, G, 2)
+    assert not mask[0, 0] and not mask[0, 1]
+
+
+def _inputs(num_tasks=2, b_per_task=2, h=3, a=4, k=5, d=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    b = num_tasks * b_per_task
+
+    def rand(*shape):
+        return torch.randn(*shape, generator=g)
+
+    def dist(*shape):
+        return torch.softmax(rand(*shape), -1)
+
+    mask = torch.ones(b, h, dtype=torch.bool)
+    mask[0, 2] = False
+    return LossInputs(next_latents=rand(b, h, d), target_latents=rand(b, h, d), reward_logits=rand(b, h, k),
+                      reward_target=dist(b, h, k), policy_logits=rand(b, h, a), policy_target=dist(b, h, a),
+                      value_logits=rand(b, h, k), value_target=dist(b, h, k), step_mask=mask, latent_mask=mask,
+                      value_mask=mask, legal=torch.ones(b, a, dtype=torch.bool),
+                      task_ids=torch.arange(num_tasks).repeat_interleave(b_per_task))
+
+
+def test_loss_equals_hand_computation():
+    x = _inputs()
+    coef = LossCoefficients()
+    total, terms = unizero_loss(x, coef, 2)
+    per_task = []
+    for t in range(2):
+        cells = [(i, j) for i in range(4) for j in range(3) if x.task_ids[i] == t and x.step_mask[i, j]]
+        latent = sum(((x.next_latents[i, j] - x.target_latents[i, j]) ** 2).mean() for i, j in cells) / len(cells)
+        reward = sum(-(x.reward_target[i, j] * F.log_softmax(x.reward_logits[i, j], -1)).sum() for i, j in cells) / len(cells)
+        policy = sum(-(x.policy_target[i, j] * F.log_softmax(x.policy_logits[i, j], -1)).sum() for i, j in cells) / len(cells)
+        value = sum(-(x.value_target[i, j] * F.log_softmax(x.value_logits[i, j], -1)).sum() for i, j in cells) / len(cells)
+        p = [torch.softmax(x.policy_logits[i, j], -1) for i, j in cells]
+        entropy = sum(-(q * q.log()).sum() for q in p) / len(cells)
+        per_task.append(10 * latent + reward + policy + 0.5 * value - 1e-4 * entropy)
+        assert terms["latent"][t].item() == pytest.approx(latent.item(), rel=1e-5)
+        assert terms["entropy"][t].item() == pytest.approx(entropy.item(), rel=1e-5)
+    assert terms["total"].tolist() == pytest.approx([v.item() for v in per_task], rel=1e-5)
+    assert total.item() == pytest.approx(sum(v.item() for v in per_task) / 2, rel=1e-5)
+
+
+def test_multitask_loss_is_mean_of_single_task_losses():
+    x = _inputs(num_tasks=3, b_per_task=2, seed=3)
+    total, terms = unizero_loss(x, LossCoefficients(), 3)
+    singles = []
+    for t in range(3):
+        sel = x.task_ids == t
+        sub = LossInputs(**{f: (getattr(x, f)[sel] if f != "task_ids" else torch.zeros(int(sel.sum()), dtype=torch.long))
+                            for f in x.__dataclass_fields__})
+        singles.append(unizero_loss(sub, LossCoefficients(), 1)[0].item())
+    assert total.item() == pytest.approx(sum(singles) / 3, rel=1e-5)
+    assert terms["total"].tolist() == pytest.approx(singles, rel=1e-5)
+
+
+def test_illegal_actions_get_no_probability_in_entropy():
+    x = _inputs()
+    x.legal[:, 3] = False
+    x.policy_target[..., 3] = 0
+    _, terms = unizero_loss(x, LossCoefficients(), 2)
+    assert torch.all(terms["entropy"] <= math.log(3) + 1e-5)

@@ -1,0 +1,99 @@
+"""Acting: every task's envs searched as one batch, for collection (into replay) and evaluation.
+
+Env slots are task-major: slot ``k * num_envs + i`` is env i of task k. One env step runs one
+root step and one batched MCTS for all slots; only the chosen actions and, when collecting, the
+policy targets and root values cross from the device to the host.
+"""
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from unizero_mt.config import Config
+from unizero_mt.data.replay import TaskReplay
+from unizero_mt.model.context import ContextWindow
+from unizero_mt.search.mcts import SearchOutput, run_search
+from unizero_mt.tasks.atari import AtariEnvs, EnvStep
+
+
+def autocast_for(device: torch.device):
+    return torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext()
+
+
+class Actor:
+    """The envs of all tasks, their inference contexts, and the batched search that drives them."""
+
+    def __init__(self, model: torch.nn.Module, cfg: Config, legal: torch.Tensor, num_envs: int, *,
+                 training: bool, seed: int):
+        self.model = model
+        self.cfg = cfg
+        self.device = legal.device
+        self.games = list(cfg.tasks.games)
+        self.num_envs = num_envs
+        self.training = training
+        self.envs = [AtariEnvs(game, num_envs, cfg.env, full_action_space=cfg.tasks.full_action_space,
+                               training=training, seed=seed + 1_000 * k) for k, game in enumerate(self.games)]
+        num_tasks = len(self.games)
+        self.num_slots = num_tasks * num_envs
+        self.slots = torch.arange(self.num_slots, device=self.device)
+        self.task_ids = torch.arange(num_tasks, device=self.device).repeat_interleave(num_envs)  # [S]
+        self.legal = legal[self.task_ids]  # [S, A]
+        self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device)
+        self.obs = np.concatenate([env.reset() for env in self.envs])  # [S, 3, 64, 64]
+
+    def reset(self) -> None:
+        """Start fresh episodes everywhere (envs are seeded once, at construction)."""
+        self.obs = np.concatenate([env.reset() for env in self.envs])
+        self.context.clear()
+
+    @torch.no_grad()
+    def search(self, generator: torch.Generator) -> tuple[SearchOutput, torch.Tensor]:
+        """Root step + MCTS for every slot; returns the search output and the root latents [S, D]."""
+        self.model.eval()
+        frames = torch.from_numpy(self.obs).to(self.device, non_blocking=True)
+        with autocast_for(self.device):
+            session, root, latents = self.model.start_search(
+                frames, self.task_ids, self.context.gather(self.slots), self.cfg.search.num_simulations + 1)
+            out = run_search(session, root, self.legal, self.cfg.search, add_noise=self.training,
+                             greedy=not self.training, generator=generator)
+        return out, latents
+
+    def step(self, out: SearchOutput, latents: torch.Tensor) -> list[EnvStep]:
+        actions = out.action.cpu().numpy()
+        steps = [env.step(actions[k * self.num_envs:(k + 1) * self.num_envs]) for k, env in enumerate(self.envs)]
+        self.context.push(self.slots, latents, out.action)
+        ended = np.concatenate([s.episode_end for s in steps])
+        if ended.any():
+            self.context.reset(torch.from_numpy(ended).to(self.device))
+        self.obs = np.concatenate([s.obs for s in steps])
+        return steps
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+@dataclass
+class CollectStats:
+    episode_returns: list[list[float]]  # per task, unclipped returns of episodes that ended
+
+
+def collect_step(actor: Actor, replays: list[TaskReplay], generator: torch.Generator) -> CollectStats:
+    """One env step of every slot of every task, written to each task's replay."""
+    frames = actor.obs
+    out, latents = actor.search(generator)
+    targets = torch.cat([out.policy, out.root_value[:, None]], 1).float().cpu().numpy()  # one transfer
+    steps = actor.step(out, latents)
+    actions = out.action.cpu().numpy()
+    e = actor.num_envs
+    returns = []
+    for k, (replay, s) in enumerate(zip(replays, steps)):
+        rows = slice(k * e, (k + 1) * e)
+        replay.add_step(frames=frames[rows], actions=actions[rows], rewards=s.train_reward, raw_rewards=s.reward,
+                        terminal=s.terminal, policy=targets[rows, :-1], root_value=targets[rows, -1],
+                        episode_end=s.episode_end, final_frames=s.final_obs)
+        returns.append(s.episode_return[s.episode_end].tolist())
+    return CollectStats(returns)

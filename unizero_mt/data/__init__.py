@@ -1,0 +1,1 @@
+"""Replay storage and balanced multitask sampling."""

@@ -1,0 +1,159 @@
+"""Per-task replay: one time-ordered ring per env slot, sampled as fixed-length windows.
+
+Each env slot appends one row per env step (frame o_t, action a_t, clipped reward r_t, MCTS
+policy pi_t, root value). When a game episode ends, one extra *final-frame row* holds the
+episode's last frame (no action): it is the real next frame for the last step's latent target
+and the bootstrap frame of a truncated episode. The next row starts the new episode.
+
+A window is ``horizon + td_steps`` consecutive rows of one slot, all still in the ring and
+already written, starting at a row with an action. Rows past the window's episode end are
+masked by the learner (``same_episode`` / ``has_action``), so no target ever crosses an episode.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+FRAME_SHAPE = (3, 64, 64)
+
+
+@dataclass
+class Windows:
+    """A batch of windows of W rows (W = horizon + td_steps)."""
+
+    frames: np.ndarray  # [B, W, 3, 64, 64] uint8
+    actions: np.ndarray  # [B, W] int64 (0 on final-frame rows)
+    rewards: np.ndarray  # [B, W] float32, clipped training reward
+    terminal: np.ndarray  # [B, W] bool, no bootstrap past this row's step
+    has_action: np.ndarray  # [B, W] bool, False on final-frame rows
+    same_episode: np.ndarray  # [B, W] bool, row belongs to the window's first episode
+    policy: np.ndarray  # [B, W, A] float32, MCTS visit distribution
+    task_ids: np.ndarray  # [B] int64
+    slot: np.ndarray  # [B] int64, env slot within the task
+    start: np.ndarray  # [B] int64, absolute row index of the window start
+
+    def __post_init__(self) -> None:
+        b, w = self.actions.shape
+        assert self.frames.shape[:2] == (b, w) and self.policy.shape[:2] == (b, w), "Windows shapes disagree"
+
+    @staticmethod
+    def concat(parts: list["Windows"]) -> "Windows":
+        return Windows(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(Windows)})
+
+
+class TaskReplay:
+    """Replay for one task: ``num_slots`` rings of ``capacity // num_slots`` rows each."""
+
+    def __init__(self, capacity: int, num_slots: int, num_actions: int, task_id: int):
+        self.rows_per_slot = max(capacity // num_slots, 1)
+        self.num_slots = num_slots
+        self.num_actions = num_actions
+        self.task_id = task_id
+        shape = (num_slots, self.rows_per_slot)
+        self.frames = np.zeros(shape + FRAME_SHAPE, dtype=np.uint8)
+        self.actions = np.zeros(shape, dtype=np.int64)
+        self.rewards = np.zeros(shape, dtype=np.float32)
+        self.raw_rewards = np.zeros(shape, dtype=np.float32)
+        self.terminal = np.zeros(shape, dtype=bool)
+        self.has_action = np.zeros(shape, dtype=bool)
+        self.episode = np.zeros(shape, dtype=np.int64)
+        self.policy = np.zeros(shape + (num_actions,), dtype=np.float32)
+        self.root_value = np.zeros(shape, dtype=np.float32)
+        self.written = np.zeros(num_slots, dtype=np.int64)  # rows ever written per slot
+        self.episode_counter = np.zeros(num_slots, dtype=np.int64)
+
+    @staticmethod
+    def bytes_needed(capacity: int, num_actions: int) -> int:
+        per_row = int(np.prod(FRAME_SHAPE)) + 8 + 4 + 4 + 1 + 1 + 8 + 4 * num_actions + 4
+        return capacity * per_row
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in self._arrays().values())
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in (
+            "frames", "actions", "rewards", "raw_rewards", "terminal", "has_action", "episode", "policy",
+            "root_value", "written", "episode_counter")}
+
+    def _write(self, slots: np.ndarray, frames: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+               raw_rewards: np.ndarray, terminal: np.ndarray, has_action: bool, policy: np.ndarray,
+               root_value: np.ndarray) -> None:
+        rows = self.written[slots] % self.rows_per_slot
+        self.frames[slots, rows] = frames
+        self.actions[slots, rows] = actions
+        self.rewards[slots, rows] = rewards
+        self.raw_rewards[slots, rows] = raw_rewards
+        self.terminal[slots, rows] = terminal
+        self.has_action[slots, rows] = has_action
+        self.episode[slots, rows] = self.episode_counter[slots]
+        self.policy[slots, rows] = policy
+        self.root_value[slots, rows] = root_value
+        self.written[slots] += 1
+
+    def add_step(self, frames: np.ndarray, actions: np.ndarray, rewards: np.ndarray, raw_rewards: np.ndarray,
+                 terminal: np.ndarray, policy: np.ndarray, root_value: np.ndarray,
+                 episode_end: np.ndarray, final_frames: np.ndarray) -> None:
+        """Append one env step for every slot; slots whose episode ended also get a final-frame row."""
+        n = self.num_slots
+        assert frames.shape == (n,) + FRAME_SHAPE and policy.shape == (n, self.num_actions), (
+            f"add_step: frames {frames.shape}, policy {policy.shape} for {n} slots")
+        all_slots = np.arange(n)
+        self._write(all_slots, frames, actions, rewards, raw_rewards, terminal, True, policy, root_value)
+        ended = np.flatnonzero(episode_end)
+        if ended.size:
+            zeros = np.zeros(ended.size)
+            self._write(ended, final_frames[ended], zeros.astype(np.int64), zeros, zeros,
+                        np.zeros(ended.size, dtype=bool), False,
+                        np.zeros((ended.size, self.num_actions), dtype=np.float32), zeros)
+            self.episode_counter[ended] += 1
+
+    def start_episodes(self) -> None:
+        """Mark a break in every slot's stream (env reset without a final frame, e.g. after resume)."""
+        self.episode_counter += 1
+
+    def num_windows(self, window: int) -> np.ndarray:
+        """Valid window starts per slot (ignoring the has-action condition)."""
+        oldest = np.maximum(self.written - self.rows_per_slot, 0)
+        return np.maximum(self.written - window + 1 - oldest, 0)
+
+    def sample(self, batch: int, window: int, rng: np.random.Generator) -> Windows:
+        """``batch`` windows drawn uniformly over valid starts of all slots."""
+        counts = self.num_windows(window)
+        if counts.sum() == 0:
+            raise RuntimeError(f"task {self.task_id}: no complete window of {window} rows yet")
+        oldest = np.maximum(self.written - self.rows_per_slot, 0)
+        slots, starts = np.empty(0, np.int64), np.empty(0, np.int64)
+        while slots.size < batch:
+            n = 2 * batch
+            cand_slot = rng.choice(self.num_slots, size=n, p=counts / counts.sum())
+            cand_start = oldest[cand_slot] + (rng.random(n) * counts[cand_slot]).astype(np.int64)
+            ok = self.has_action[cand_slot, cand_start % self.rows_per_slot]
+            slots = np.concatenate([slots, cand_slot[ok]])
+            starts = np.concatenate([starts, cand_start[ok]])
+        slots, starts = slots[:batch], starts[:batch]
+        rows = (starts[:, None] + np.arange(window)[None, :]) % self.rows_per_slot  # [B, W]
+        s = slots[:, None]
+        episode = self.episode[s, rows]
+        return Windows(
+            frames=self.frames[s, rows], actions=self.actions[s, rows], rewards=self.rewards[s, rows],
+            terminal=self.terminal[s, rows], has_action=self.has_action[s, rows],
+            same_episode=episode == episode[:, :1], policy=self.policy[s, rows],
+            task_ids=np.full(batch, self.task_id, dtype=np.int64), slot=slots, start=starts)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return self._arrays()
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        for name, array in self._arrays().items():
+            if state[name].shape != array.shape:
+                raise ValueError(f"replay {name}: checkpoint shape {state[name].shape} != {array.shape}; "
+                                 "was train.buffer_capacity or env.num_envs changed?")
+            array[...] = state[name]
+
+
+def sample_balanced(replays: list[TaskReplay], task_batch_size: int, window: int,
+                    rng: np.random.Generator) -> Windows:
+    """``task_batch_size`` windows from every task, task-major (rows of task k are contiguous)."""
+    return Windows.concat([replay.sample(task_batch_size, window, rng) for replay in replays])

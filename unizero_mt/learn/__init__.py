@@ -1,0 +1,1 @@
+"""Targets, losses, and the optimizer step of the world-model learner."""

@@ -1,0 +1,148 @@
+"""One world-model update: targets from the target model, the averaged multitask loss, AdamW, EMA."""
+from __future__ import annotations
+
+import copy
+import math
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from unizero_mt.config import Config, TargetUpdate
+from unizero_mt.data.replay import Windows
+from unizero_mt.learn.losses import LossCoefficients, LossInputs, unizero_loss
+from unizero_mt.learn.reanalyze import reanalyze_policies
+from unizero_mt.learn.targets import n_step_value_targets, step_masks
+
+
+@dataclass
+class DeviceWindows:
+    """``Windows`` moved to the model's device (frames stay uint8 until the encoder)."""
+
+    frames: torch.Tensor  # [B, W, 3, 64, 64] uint8
+    actions: torch.Tensor  # [B, W] long
+    rewards: torch.Tensor  # [B, W] float
+    terminal: torch.Tensor  # [B, W] bool
+    has_action: torch.Tensor  # [B, W] bool
+    same_episode: torch.Tensor  # [B, W] bool
+    policy: torch.Tensor  # [B, W, A] float
+    task_ids: torch.Tensor  # [B] long
+
+
+def to_device(w: Windows, device: torch.device) -> DeviceWindows:
+    pin = device.type == "cuda"
+
+    def move(array: np.ndarray) -> torch.Tensor:
+        t = torch.from_numpy(np.ascontiguousarray(array))
+        return (t.pin_memory() if pin else t).to(device, non_blocking=pin)
+
+    return DeviceWindows(move(w.frames), move(w.actions), move(w.rewards), move(w.terminal), move(w.has_action),
+                         move(w.same_episode), move(w.policy), move(w.task_ids))
+
+
+class Learner:
+    """Owns the optimizer and the target model; ``update`` does one gradient step on a balanced batch."""
+
+    def __init__(self, model: torch.nn.Module, cfg: Config, legal: torch.Tensor):
+        self.model = model
+        self.cfg = cfg
+        self.train_cfg = cfg.train
+        self.legal = legal  # [T, A] bool
+        self.num_tasks = legal.shape[0]
+        self.device = legal.device
+        self.target_mode = TargetUpdate(cfg.train.target)
+        self.target = model if self.target_mode is TargetUpdate.none else copy.deepcopy(model)
+        self.target.requires_grad_(self.target_mode is TargetUpdate.none)
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+        self.coef = LossCoefficients(cfg.train.latent_coef, cfg.train.reward_coef, cfg.train.policy_coef,
+                                     cfg.train.value_coef, cfg.train.entropy_coef)
+        self.updates = 0
+        self.skipped = 0
+
+    def _autocast(self):
+        if self.device.type == "cuda":
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+        return nullcontext()
+
+    @torch.no_grad()
+    def _targets(self, w: DeviceWindows) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Target latents [B, H, D], n-step values [B, H] and their mask, from the target model."""
+        h, n = self.train_cfg.horizon, self.train_cfg.td_steps
+        b = w.frames.shape[0]
+        self.target.eval()
+        with self._autocast():
+            target_latents = self.target.encode(w.frames[:, 1:h + 1].flatten(0, 1)).view(b, h, -1)
+            shifted = self.target(w.frames[:, n:n + h], w.actions[:, n:n + h], w.task_ids)
+        bootstrap = self.target.support.to_scalar(shifted.value_logits.float())  # [B, H]
+        values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
+                                                  n, self.train_cfg.discount, h)
+        return target_latents.float(), values, value_mask
+
+    def update(self, windows: Windows, rng: np.random.Generator, search_generator: torch.Generator) -> dict:
+        """One step; returns per-task loss terms (numpy) and scalars. Non-finite losses skip the step."""
+        h = self.train_cfg.horizon
+        w = to_device(windows, self.device)
+        policy_target = w.policy[:, :h]
+        if self.train_cfg.reanalyze_fraction > 0:
+            chosen = np.flatnonzero(rng.random(len(windows.task_ids)) < self.train_cfg.reanalyze_fraction)
+            if chosen.size:
+                with self._autocast():
+                    policy_target = reanalyze_policies(self.model, w, torch.from_numpy(chosen).to(self.device),
+                                                       policy_target, self.legal, self.cfg, search_generator)
+        target_latents, values, value_mask = self._targets(w)
+        masks = step_masks(w.has_action, w.same_episode, h)
+        support = self.model.support
+        self.model.train()
+        with self._autocast():
+            out = self.model(w.frames[:, :h], w.actions[:, :h], w.task_ids)
+        inputs = LossInputs(
+            next_latents=out.next_latents, target_latents=target_latents,
+            reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),
+            policy_logits=out.policy_logits, policy_target=policy_target,
+            value_logits=out.value_logits, value_target=support.two_hot(values),
+            step_mask=masks.step, latent_mask=masks.latent, value_mask=masks.value & value_mask,
+            legal=self.legal[w.task_ids], task_ids=w.task_ids)
+        loss, terms = unizero_loss(inputs, self.coef, self.num_tasks)
+        self.optimizer.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):
+            self.skipped += 1
+            return {"skipped": True, "loss": float("nan"), "terms": {k: v.detach().cpu().numpy() for k, v in terms.items()}}
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.train_cfg.grad_clip)
+        if not torch.isfinite(grad_norm):
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped += 1
+            return {"skipped": True, "loss": float(loss.detach()), "terms": {k: v.detach().cpu().numpy() for k, v in terms.items()}}
+        self.optimizer.step()
+        self.updates += 1
+        self._update_target()
+        return {"skipped": False, "loss": float(loss.detach()), "grad_norm": float(grad_norm),
+                "terms": {k: v.detach().cpu().numpy() for k, v in terms.items()}}
+
+    @torch.no_grad()
+    def _update_target(self) -> None:
+        if self.target_mode is TargetUpdate.soft:
+            online = [p.detach() for p in self.model.parameters()]
+            torch._foreach_lerp_(list(self.target.parameters()), online, self.train_cfg.target_momentum)
+            for tb, ob in zip(self.target.buffers(), self.model.buffers()):
+                tb.copy_(ob)
+        elif self.target_mode is TargetUpdate.hard and self.updates % self.train_cfg.hard_update_interval == 0:
+            self.target.load_state_dict(self.model.state_dict())
+
+    def state_dict(self) -> dict:
+        return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "updates": self.updates, "skipped": self.skipped}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = state["updates"]
+        self.skipped = state["skipped"]
+
+
+def updates_due(env_steps_per_task: int, warmup: int, replay_ratio: float, done: int) -> int:
+    """Updates owed so far: replay_ratio per env step of each task, counted after the warm-up."""
+    if env_steps_per_task < warmup:
+        return 0
+    return max(math.floor(replay_ratio * env_steps_per_task) - done, 0)
