@@ -13,31 +13,42 @@ import numpy as np
 import torch
 
 from unizero_mt.data.replay import TaskReplay
+from unizero_mt.distributed import Dist, barrier
 
 
 def checkpoint_dir(run_dir: Path) -> Path:
     return Path(run_dir) / "checkpoints"
 
 
-def save(run_dir: Path, env_steps: int, state: dict, replays: list[TaskReplay]) -> Path:
+def save(run_dir: Path, env_steps: int, state: dict | None, replays: list[TaskReplay], rank_state: dict,
+         ctx: Dist = Dist()) -> Path:
+    """Rank 0 writes ``state`` (weights, learner, counters); every rank writes its own replays and
+    ``rank_state`` (RNG streams) into the same directory, which rank 0 then publishes."""
     root = checkpoint_dir(run_dir)
-    root.mkdir(parents=True, exist_ok=True)
     name = f"step_{env_steps:09d}"
     tmp = root / f".tmp-{name}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    torch.save(state, tmp / "state.pt")
-    for k, replay in enumerate(replays):
-        np.savez(tmp / f"replay_{k}.npz", **replay.state_dict())
+    if ctx.is_main:
+        root.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+    barrier(ctx)
+    if ctx.is_main:
+        torch.save(state, tmp / "state.pt")
+    torch.save(rank_state, tmp / f"rank_{ctx.rank}.pt")
+    for replay in replays:
+        np.savez(tmp / f"replay_{replay.task_id}.npz", **replay.state_dict())
+    barrier(ctx)
     final = root / name
-    shutil.rmtree(final, ignore_errors=True)
-    os.replace(tmp, final)
-    pointer = root / "latest.tmp"
-    pointer.write_text(name)
-    os.replace(pointer, root / "latest")
-    for old in root.glob("step_*"):
-        if old.name != name:
-            shutil.rmtree(old, ignore_errors=True)
+    if ctx.is_main:
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+        pointer = root / "latest.tmp"
+        pointer.write_text(name)
+        os.replace(pointer, root / "latest")
+        for old in root.glob("step_*"):
+            if old.name != name:
+                shutil.rmtree(old, ignore_errors=True)
+    barrier(ctx)
     return final
 
 
@@ -55,9 +66,15 @@ def load_state(path: Path, device: torch.device) -> dict:
     return torch.load(path / "state.pt", map_location=device, weights_only=False)
 
 
+def load_rank_state(path: Path, rank: int) -> dict | None:
+    """This rank's RNG streams, or None when the checkpoint came from a different world size."""
+    file = path / f"rank_{rank}.pt"
+    return torch.load(file, weights_only=False) if file.exists() else None
+
+
 def load_replays(path: Path, replays: list[TaskReplay]) -> None:
-    for k, replay in enumerate(replays):
-        file = path / f"replay_{k}.npz"
+    for replay in replays:
+        file = path / f"replay_{replay.task_id}.npz"
         if not file.exists():
             raise FileNotFoundError(f"checkpoint {path} lacks {file.name}: was the task list changed?")
         with np.load(file) as data:

@@ -16,7 +16,8 @@ from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import ContextWindow
 from unizero_mt.search.mcts import SearchOutput, run_search
-from unizero_mt.tasks.atari import AtariEnvs, EnvStep
+from unizero_mt.tasks.atari import EnvStep
+from unizero_mt.tasks.factory import make_envs
 
 
 def autocast_for(device: torch.device):
@@ -27,19 +28,19 @@ class Actor:
     """The envs of all tasks, their inference contexts, and the batched search that drives them."""
 
     def __init__(self, model: torch.nn.Module, cfg: Config, legal: torch.Tensor, num_envs: int, *,
-                 training: bool, seed: int):
+                 training: bool, seed: int, tasks: list[int] | None = None):
         self.model = model
         self.cfg = cfg
         self.device = legal.device
-        self.games = list(cfg.tasks.games)
+        self.tasks = list(range(len(cfg.tasks.games))) if tasks is None else list(tasks)  # global task ids
+        self.games = [cfg.tasks.games[k] for k in self.tasks]
         self.num_envs = num_envs
         self.training = training
-        self.envs = [AtariEnvs(game, num_envs, cfg.env, full_action_space=cfg.tasks.full_action_space,
-                               training=training, seed=seed + 1_000 * k) for k, game in enumerate(self.games)]
-        num_tasks = len(self.games)
-        self.num_slots = num_tasks * num_envs
+        self.envs = [make_envs(game, num_envs, cfg.env, full_action_space=cfg.tasks.full_action_space,
+                               training=training, seed=seed + 1_000 * k) for k, game in zip(self.tasks, self.games)]
+        self.num_slots = len(self.tasks) * num_envs
         self.slots = torch.arange(self.num_slots, device=self.device)
-        self.task_ids = torch.arange(num_tasks, device=self.device).repeat_interleave(num_envs)  # [S]
+        self.task_ids = torch.tensor(self.tasks, device=self.device).repeat_interleave(num_envs)  # [S]
         self.legal = legal[self.task_ids]  # [S, A]
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device)
         self.obs = np.concatenate([env.reset() for env in self.envs])  # [S, 3, 64, 64]

@@ -23,3 +23,12 @@ def to_typed(cfg: DictConfig) -> Config:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)
     return typed
+
+
+def compose(overrides: list[str]) -> Config:
+    """The typed config that `python -m unizero_mt.train <overrides>` would run (for launchers and notebooks)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return to_typed(hydra_compose(config_name="config", overrides=list(overrides)))

@@ -10,7 +10,7 @@ from omegaconf import OmegaConf
 
 from unizero_mt.config import Config
 from unizero_mt.model.world_model import WorldModel
-from unizero_mt.tasks.atari import FULL_ACTION_SPACE, _make_single
+from unizero_mt.tasks.factory import action_count
 
 
 def resolve_device(name: str) -> torch.device:
@@ -20,16 +20,9 @@ def resolve_device(name: str) -> torch.device:
 
 
 def legal_actions(cfg: Config, device: torch.device) -> torch.Tensor:
-    """[T, A] bool: every action with the full action space, else each game's minimal set."""
-    games = list(cfg.tasks.games)
-    if cfg.tasks.full_action_space:
-        return torch.ones(len(games), FULL_ACTION_SPACE, dtype=torch.bool, device=device)
-    counts = []
-    for game in games:
-        env = _make_single(game, cfg.env, full_action_space=False)
-        counts.append(int(env.action_space.n))
-        env.close()
-    legal = torch.zeros(len(games), max(counts), dtype=torch.bool, device=device)
+    """[T, A] bool: each game's full or minimal action set, padded to the largest."""
+    counts = [action_count(game, cfg.env, cfg.tasks.full_action_space) for game in cfg.tasks.games]
+    legal = torch.zeros(len(counts), max(counts), dtype=torch.bool, device=device)
     for k, n in enumerate(counts):
         legal[k, :n] = True
     return legal

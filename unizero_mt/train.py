@@ -23,13 +23,31 @@ from unizero_mt import checkpoint
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
+from unizero_mt.distributed import (GradientAverager, all_true, barrier, gather_objects, init_from_env, rank_device,
+                                    split_tasks)
 from unizero_mt.evaluate import evaluate
 from unizero_mt.hydra_app import CONFIG_DIR, to_typed
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.learn.losses import LOSS_TERMS
+from unizero_mt.model.heads import TaskLinear
 from unizero_mt.metrics import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, Wandb, write_json_atomic
 from unizero_mt.run_setup import build_model, code_version, legal_actions, resolve_device
 from unizero_mt.tasks.registry import human_normalized_score
+
+
+_save_hook: list = []  # the running train()'s checkpoint function, for preemption handlers
+
+
+def checkpoint_now() -> bool:
+    """Save the running training's state now (called from a preemption/timeout signal handler).
+
+    Signal handlers run between Python bytecodes, so the model, optimizer, counters and replay are
+    in a consistent state; returns False when no training is running in this process.
+    """
+    if not _save_hook:
+        return False
+    _save_hook[-1]()
+    return True
 
 
 def _now() -> str:
@@ -77,30 +95,51 @@ def _train_rows(update: int, env_steps: int, games: list[str], results: list[dic
     return rows
 
 
+def _per_task_params(model: torch.nn.Module) -> dict[str, bool]:
+    """Names of the parameters stacked over tasks (per-task heads), for gradient averaging."""
+    if getattr(model, "num_head_sets", 1) == 1:
+        return {}
+    return {f"{module_name}.{name}": True for module_name, module in model.named_modules()
+            if isinstance(module, TaskLinear) for name, _ in module.named_parameters(recurse=False)}
+
+
 def train(cfg: Config, run_dir: Path) -> dict:
-    """Run (or resume) training in ``run_dir``; returns the final eval summary."""
-    device = resolve_device(cfg.train.device)
+    """Run (or resume) training in ``run_dir``; returns the final eval summary.
+
+    Under torchrun each rank trains on its own block of tasks (see ``unizero_mt.distributed``);
+    rank 0 writes the run folder.
+    """
     tc = cfg.train
-    games = list(cfg.tasks.games)
-    torch.manual_seed(tc.seed)
-    rng = np.random.default_rng(tc.seed)
-    search_rng = torch.Generator(device=device).manual_seed(tc.seed)
+    ctx = init_from_env(resolve_device(tc.device))
+    device = rank_device(resolve_device(tc.device), ctx)
+    all_games = list(cfg.tasks.games)
+    own = split_tasks(len(all_games), ctx)
+    games = [all_games[k] for k in own]
+    seed = tc.seed + 7919 * ctx.rank
+    torch.manual_seed(tc.seed)  # identical initial weights on every rank
+    rng = np.random.default_rng(seed)
+    search_rng = torch.Generator(device=device).manual_seed(seed)
 
     legal = legal_actions(cfg, device)
     model = build_model(cfg, legal)
-    learner = Learner(model, cfg, legal)
+    owners = torch.ones(len(all_games), device=device)
+    sync = GradientAverager(model, _per_task_params(model), owners, ctx) if ctx.enabled else None
+    learner = Learner(model, cfg, legal, own_tasks=own, grad_sync=sync)
     params = sum(p.numel() for p in model.parameters())
-    replays = [TaskReplay(tc.buffer_capacity, cfg.env.num_envs, legal.shape[1], k) for k in range(len(games))]
+    replays = [TaskReplay(tc.buffer_capacity, cfg.env.num_envs, legal.shape[1], k) for k in own]
     ram_gb = sum(r.nbytes for r in replays) / 2**30
-    print(f"[setup] {cfg.tasks.name}: {len(games)} tasks on {device}, nlayer={cfg.model.nlayer}, "
-          f"{params / 1e6:.2f}M parameters; replay {tc.buffer_capacity} transitions/task = {ram_gb:.2f} GiB RAM",
-          flush=True)
+    log = print if ctx.is_main else (lambda *a, **k: None)
+    log(f"[setup] {cfg.tasks.name}: {len(all_games)} tasks on {device} x{ctx.world}, nlayer={cfg.model.nlayer}, "
+        f"{params / 1e6:.2f}M parameters ({model.parameter_summary()}); replay {tc.buffer_capacity} "
+        f"transitions/task = {ram_gb:.2f} GiB RAM per process", flush=True)
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
-    eval_log = CsvLog(run_dir / "metrics" / "eval.csv", EVAL_COLUMNS)
-    train_log = CsvLog(run_dir / "metrics" / "train.csv", TRAIN_COLUMNS)
-    record = RunRecord(run_dir, cfg, params)
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+        eval_log = CsvLog(run_dir / "metrics" / "eval.csv", EVAL_COLUMNS)
+        train_log = CsvLog(run_dir / "metrics" / "train.csv", TRAIN_COLUMNS)
+        record = RunRecord(run_dir, cfg, params)
+    barrier(ctx)
 
     env_steps, wall_before = 0, 0.0
     resume_from = checkpoint.latest(run_dir) if tc.resume else None
@@ -110,53 +149,65 @@ def train(cfg: Config, run_dir: Path) -> dict:
         learner.load_state_dict(state["learner"])
         checkpoint.load_replays(resume_from, replays)
         env_steps, wall_before = int(state["env_steps"]), float(state["wall_time_s"])
-        rng.bit_generator.state = state["numpy_rng"]
-        search_rng.set_state(state["search_rng"].cpu() if device.type == "cpu" else state["search_rng"])
-        torch.set_rng_state(state["torch_rng"].cpu())
+        rank_state = checkpoint.load_rank_state(resume_from, ctx.rank)
+        if rank_state is not None:
+            rng.bit_generator.state = rank_state["numpy_rng"]
+            search_rng.set_state(rank_state["search_rng"])
+            torch.set_rng_state(rank_state["torch_rng"])
         for replay in replays:
             replay.start_episodes()
-        eval_log.truncate_after(env_steps)
-        train_log.truncate_after(env_steps)
-        print(f"[resume] {resume_from.name}: {env_steps} env steps/task, {learner.updates} updates", flush=True)
-    record.update(env_steps={g: env_steps for g in games}, updates=learner.updates)
-    wandb = Wandb(cfg.logging.wandb.value, cfg.logging.wandb_project, run_dir, asdict(cfg), run_dir.name)
+        if ctx.is_main:
+            eval_log.truncate_after(env_steps)
+            train_log.truncate_after(env_steps)
+        log(f"[resume] {resume_from.name}: {env_steps} env steps/task, {learner.updates} updates", flush=True)
+    if ctx.is_main:
+        record.update(env_steps={g: env_steps for g in all_games}, updates=learner.updates)
+        wandb = Wandb(cfg.logging.wandb.value, cfg.logging.wandb_project, run_dir, asdict(cfg), run_dir.name)
 
-    actor = Actor(model, cfg, legal, cfg.env.num_envs, training=True, seed=tc.seed + env_steps)
+    actor = Actor(model, cfg, legal, cfg.env.num_envs, training=True, seed=seed + env_steps, tasks=own)
     eval_actor = None
     start, last_print = time.time(), 0.0
     steps_at_start = env_steps
     next_eval = (env_steps // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (env_steps // tc.checkpoint_interval + 1) * tc.checkpoint_interval
-    last_norm_mean = record.info["last_normalized_mean"]
+    last_norm_mean = record.info["last_normalized_mean"] if ctx.is_main else None
     recent_returns: list[list[float]] = [[] for _ in games]
     summary: dict = {}
 
     def save_checkpoint() -> None:
         state = {"model": model.state_dict(), "learner": learner.state_dict(), "env_steps": env_steps,
-                 "wall_time_s": wall_before + time.time() - start, "numpy_rng": rng.bit_generator.state,
-                 "search_rng": search_rng.get_state(), "torch_rng": torch.get_rng_state()}
-        checkpoint.save(run_dir, env_steps, state, replays)
+                 "wall_time_s": wall_before + time.time() - start} if ctx.is_main else None
+        rank_state = {"numpy_rng": rng.bit_generator.state, "search_rng": search_rng.get_state(),
+                      "torch_rng": torch.get_rng_state()}
+        checkpoint.save(run_dir, env_steps, state, replays, rank_state, ctx)
+
+    _save_hook.append(save_checkpoint)
 
     def run_eval() -> dict:
         nonlocal eval_actor, last_norm_mean
         if eval_actor is None:
-            eval_actor = Actor(model, cfg, legal, cfg.eval.episodes, training=False, seed=tc.seed + 10**6)
+            eval_actor = Actor(model, cfg, legal, cfg.eval.episodes, training=False, seed=seed + 10**6, tasks=own)
         returns = evaluate(eval_actor, cfg.eval.max_episode_steps, search_rng)
         wall = wall_before + time.time() - start
         rows = [{"env_steps": env_steps, "task": g, "return_mean": float(r.mean()), "return_std": float(r.std()),
                  "episodes": len(r), "normalized_score": float(human_normalized_score(g, r.mean())),
                  "updates": learner.updates, "wall_time_s": round(wall, 1)} for g, r in returns.items()]
-        eval_log.append(rows)
+        rows = [row for part in gather_objects(rows, ctx) for row in part]
         norm = np.array([row["normalized_score"] for row in rows])
-        last_norm_mean = float(norm.mean())
-        print(f"[eval] env_steps={env_steps}/task updates={learner.updates} normalized mean={norm.mean():.3f} "
-              f"median={np.median(norm):.3f} | " + " ".join(f"{r['task']}={r['return_mean']:.1f}" for r in rows),
-              flush=True)
-        wandb.log({"eval/normalized_mean": norm.mean(), "eval/normalized_median": float(np.median(norm)),
-                   **{f"eval/return/{r['task']}": r["return_mean"] for r in rows}}, step=env_steps)
-        return {"normalized_mean": float(norm.mean()), "normalized_median": float(np.median(norm)),
+        finite = norm[np.isfinite(norm)]  # games without a human reference score have none
+        mean = float(finite.mean()) if finite.size else None
+        median = float(np.median(finite)) if finite.size else None
+        last_norm_mean = mean
+        if ctx.is_main:
+            eval_log.append(rows)
+            wandb.log({"eval/normalized_mean": mean, "eval/normalized_median": median,
+                       **{f"eval/return/{r['task']}": r["return_mean"] for r in rows}}, step=env_steps)
+        log(f"[eval] env_steps={env_steps}/task updates={learner.updates} normalized mean={mean} "
+            f"median={median} | " + " ".join(f"{r['task']}={r['return_mean']:.1f}" for r in rows), flush=True)
+        return {"normalized_mean": mean, "normalized_median": median,
                 "returns": {r["task"]: r["return_mean"] for r in rows}}
 
+    window = tc.horizon + tc.td_steps
     while env_steps < tc.env_steps:
         e = cfg.env.num_envs
         for _ in range(min(tc.collect_steps_per_iter, -(-(tc.env_steps - env_steps) // e))):
@@ -165,24 +216,24 @@ def train(cfg: Config, run_dir: Path) -> dict:
             for k, returns in enumerate(stats.episode_returns):
                 recent_returns[k] = (recent_returns[k] + returns)[-10:]
         owed = updates_due(env_steps, tc.warmup_env_steps, tc.replay_ratio, learner.updates)
-        window = tc.horizon + tc.td_steps
-        if owed and all(r.num_windows(window).sum() > 0 for r in replays):
+        if owed and all_true(all(r.num_windows(window).sum() > 0 for r in replays), ctx, device):
             results = [learner.update(sample_balanced(replays, tc.task_batch_size, window, rng), rng, search_rng)
                        for _ in range(owed)]
             actor.context.clear()  # the weights changed: cached latents are stale
-            rows = _train_rows(learner.updates, env_steps, games, results, learner.skipped)
-            train_log.append(rows)
-            if rows:
+            rows = [row for part in gather_objects(_train_rows(learner.updates, env_steps, games, results,
+                                                               learner.skipped), ctx) for row in part]
+            if ctx.is_main and rows:
+                train_log.append(rows)
                 wandb.log({f"train/{k}": rows[-1][k] for k in ("loss_total", "loss_latent", "loss_value")},
                           step=env_steps)
         now = time.time()
         if now - last_print >= cfg.logging.progress_interval_s or env_steps >= tc.env_steps:
-            rate = (env_steps - steps_at_start) * len(games) / max(now - start, 1e-9)
+            rate = (env_steps - steps_at_start) * len(all_games) / max(now - start, 1e-9)
             recent = " ".join(f"{g}={np.mean(r):.1f}" if r else f"{g}=-" for g, r in zip(games, recent_returns))
-            print(f"[train] env_steps {env_steps}/{tc.env_steps} per task | "
-                  f"{rate:.1f} env-steps/s | updates {learner.updates} (skipped {learner.skipped}) | "
-                  f"last normalized mean {last_norm_mean if last_norm_mean is None else round(last_norm_mean, 3)} | "
-                  f"train returns {recent}", flush=True)
+            log(f"[train] env_steps {env_steps}/{tc.env_steps} per task | {rate:.1f} env-steps/s | "
+                f"updates {learner.updates} (skipped {learner.skipped}) | last normalized mean "
+                f"{last_norm_mean if last_norm_mean is None else round(last_norm_mean, 3)} | train returns {recent}",
+                flush=True)
             last_print = now
         if env_steps >= next_eval or env_steps >= tc.env_steps:
             summary = run_eval()
@@ -190,16 +241,21 @@ def train(cfg: Config, run_dir: Path) -> dict:
         if env_steps >= next_ckpt or env_steps >= tc.env_steps:
             save_checkpoint()
             next_ckpt += tc.checkpoint_interval
-        record.update(env_steps={g: env_steps for g in games}, updates=learner.updates,
-                      wall_time_s=round(wall_before + time.time() - start, 1), last_normalized_mean=last_norm_mean)
+        if ctx.is_main:
+            record.update(env_steps={g: env_steps for g in all_games}, updates=learner.updates,
+                          wall_time_s=round(wall_before + time.time() - start, 1),
+                          last_normalized_mean=last_norm_mean)
 
     if not summary:
         summary = run_eval()
-    record.update(status="done", wall_time_s=round(wall_before + time.time() - start, 1))
-    wandb.finish()
+    _save_hook.remove(save_checkpoint)
+    if ctx.is_main:
+        record.update(status="done", wall_time_s=round(wall_before + time.time() - start, 1))
+        wandb.finish()
     actor.close()
     if eval_actor is not None:
         eval_actor.close()
+    barrier(ctx)
     return summary
 
 

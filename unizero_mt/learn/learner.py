@@ -5,6 +5,7 @@ import copy
 import math
 from contextlib import nullcontext
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -44,8 +45,14 @@ def to_device(w: Windows, device: torch.device) -> DeviceWindows:
 class Learner:
     """Owns the optimizer and the target model; ``update`` does one gradient step on a balanced batch."""
 
-    def __init__(self, model: torch.nn.Module, cfg: Config, legal: torch.Tensor):
+    def __init__(self, model: torch.nn.Module, cfg: Config, legal: torch.Tensor, own_tasks: list[int] | None = None,
+                 grad_sync: Callable[[], None] | None = None):
+        """``own_tasks``: the tasks whose windows this process trains on (all by default); the loss
+        is their mean. ``grad_sync`` runs after backward (data-parallel gradient averaging)."""
         self.model = model
+        self.own_tasks = torch.tensor(list(range(legal.shape[0])) if own_tasks is None else own_tasks,
+                                      device=legal.device)
+        self.grad_sync = grad_sync
         self.cfg = cfg
         self.train_cfg = cfg.train
         self.legal = legal  # [T, A] bool
@@ -103,22 +110,23 @@ class Learner:
             value_logits=out.value_logits, value_target=support.two_hot(values),
             step_mask=masks.step, latent_mask=masks.latent, value_mask=masks.value & value_mask,
             legal=self.legal[w.task_ids], task_ids=w.task_ids)
-        loss, terms = unizero_loss(inputs, self.coef, self.num_tasks)
+        _, terms = unizero_loss(inputs, self.coef, self.num_tasks)
+        loss = terms["total"][self.own_tasks].mean()
         self.optimizer.zero_grad(set_to_none=True)
-        if not torch.isfinite(loss):
-            self.skipped += 1
-            return {"skipped": True, "loss": float("nan"), "terms": {k: v.detach().cpu().numpy() for k, v in terms.items()}}
         loss.backward()
+        if self.grad_sync is not None:
+            self.grad_sync()
+        # A non-finite loss on any rank makes the (averaged) gradient non-finite: every rank skips together.
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.train_cfg.grad_clip)
-        if not torch.isfinite(grad_norm):
+        logged = {k: v.detach()[self.own_tasks].cpu().numpy() for k, v in terms.items()}
+        if not (torch.isfinite(grad_norm) and torch.isfinite(loss)):
             self.optimizer.zero_grad(set_to_none=True)
             self.skipped += 1
-            return {"skipped": True, "loss": float(loss.detach()), "terms": {k: v.detach().cpu().numpy() for k, v in terms.items()}}
+            return {"skipped": True, "loss": float(loss.detach()), "terms": logged}
         self.optimizer.step()
         self.updates += 1
         self._update_target()
-        return {"skipped": False, "loss": float(loss.detach()), "grad_norm": float(grad_norm),
-                "terms": {k: v.detach().cpu().numpy() for k, v in terms.items()}}
+        return {"skipped": False, "loss": float(loss.detach()), "grad_norm": float(grad_norm), "terms": logged}
 
     @torch.no_grad()
     def _update_target(self) -> None:

@@ -1,6 +1,9 @@
-"""Atari-100k games, their random and human reference scores, and the task suites.
+"""Games, their reference scores, and the task suites.
 
-Scores are the paper's Atari-100k table (appendix D, "Random" and "Human" columns).
+Atari scores are the paper's Atari-100k table ("Random" and "Human" columns). MinAtar games
+(a cheap 10x10 benchmark for learning checks on a CPU) have no human reference: their
+normalized score is NaN and their random score is the mean of 50 uniformly random episodes
+(seed 0, measured with minatar 1.0.15).
 """
 from __future__ import annotations
 
@@ -12,13 +15,18 @@ import numpy as np
 @dataclass(frozen=True)
 class GameInfo:
     name: str  # CamelCase, as in `ALE/<name>-v5`
-    ale_id: str  # snake_case ROM name used by ale_py's vector env
+    ale_id: str  # snake_case ROM name (ale_py's vector env) or MinAtar game name
     random_score: float
-    human_score: float
+    human_score: float | None
+    kind: str = "atari"  # "atari" | "minatar"
 
 
 def _game(name: str, ale_id: str, random_score: float, human_score: float) -> GameInfo:
     return GameInfo(name, ale_id, random_score, human_score)
+
+
+def _minatar(name: str, game: str, random_score: float) -> GameInfo:
+    return GameInfo(name, game, random_score, None, kind="minatar")
 
 
 GAMES: dict[str, GameInfo] = {g.name: g for g in [
@@ -48,11 +56,17 @@ GAMES: dict[str, GameInfo] = {g.name: g for g in [
     _game("RoadRunner", "road_runner", 11.5, 7845.0),
     _game("Seaquest", "seaquest", 68.4, 42054.7),
     _game("UpNDown", "up_n_down", 533.4, 11693.2),
+    _minatar("MinAtarBreakout", "breakout", 0.48),
+    _minatar("MinAtarSpaceInvaders", "space_invaders", 2.9),
+    _minatar("MinAtarAsterix", "asterix", 0.52),
+    _minatar("MinAtarFreeway", "freeway", 0.24),
+    _minatar("MinAtarSeaquest", "seaquest", 0.12),
 ]}
 
 SUITES: dict[str, list[str]] = {
     "atari8": ["Alien", "Boxing", "ChopperCommand", "Hero", "MsPacman", "Pong", "RoadRunner", "Seaquest"],
-    "atari26": list(GAMES),
+    "atari26": [name for name, info in GAMES.items() if info.kind == "atari"],
+    "minatar": [name for name, info in GAMES.items() if info.kind == "minatar"],
 }
 
 
@@ -72,8 +86,10 @@ def check_games(games: list[str]) -> None:
 
 
 def human_normalized_score(game: str, score: float | np.ndarray) -> float | np.ndarray:
-    """(score - random) / (human - random), with the paper's reference scores."""
+    """(score - random) / (human - random), with the paper's reference scores; NaN without a human score."""
     if game not in GAMES:
         raise UnknownGameError(f"unknown game {game!r}")
     info = GAMES[game]
+    if info.human_score is None:
+        return score * np.nan
     return (score - info.random_score) / (info.human_score - info.random_score)

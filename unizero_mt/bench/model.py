@@ -1,0 +1,212 @@
+"""World-model benchmark: training throughput, search-step latency, parameter counts, peak memory.
+
+    python -m unizero_mt.bench model [--device cpu|cuda] [--nlayer 2 12] [--batch N] [--quick] [--json PATH]
+
+Training is one forward + backward of the online model over ``batch`` sequences of H steps
+(``tasks`` tasks, equal shares). The recurrent step is ``session.expand`` over ``roots`` roots
+(one node each per call) while a random tree of ``sims`` simulations grows under a full context.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import random
+import resource
+import sys
+import time
+from contextlib import nullcontext
+from dataclasses import asdict
+from typing import Any, Callable
+
+import torch
+
+from unizero_mt.config import ModelConfig
+from unizero_mt.model import Context, WorldModel
+
+NUM_ACTIONS = 18
+PARAM_LAYERS = (2, 4, 8, 12)
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _peak_memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def _reset_peak(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats(device)
+
+
+def _timed(fn: Callable[[], Any], device: torch.device, warmup: int, iters: int) -> float:
+    """Mean seconds per call after ``warmup`` untimed calls."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        fn()
+    _sync(device)
+    return (time.perf_counter() - t0) / iters
+
+
+def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any) -> dict[str, float]:
+    per_task = max(1, args.batch // args.tasks)
+    batch = per_task * args.tasks
+    frames = torch.randint(0, 256, (batch, args.horizon, 3, 64, 64), dtype=torch.uint8, device=device)
+    actions = torch.randint(0, NUM_ACTIONS, (batch, args.horizon), device=device)
+    tasks = torch.arange(args.tasks, device=device).repeat_interleave(per_task)
+    model.train()
+
+    def step() -> None:
+        model.zero_grad(set_to_none=True)
+        with amp():
+            out = model(frames, actions, tasks)
+            loss = (out.policy_logits.logsumexp(-1).mean() + out.value_logits.logsumexp(-1).mean()
+                    + out.reward_logits.logsumexp(-1).mean() + out.next_latents.square().mean())
+        loss.backward()
+
+    _reset_peak(device)
+    sec = _timed(step, device, args.warmup, args.iters)
+    return {"batch": batch, "horizon": args.horizon, "sec_per_step": sec, "samples_per_s": batch / sec,
+            "peak_memory_mb": _peak_memory_mb(device)}
+
+
+def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any) -> dict[str, float]:
+    roots, capacity = args.roots, args.context
+    model.eval()
+    frames = torch.randint(0, 256, (roots, 3, 64, 64), dtype=torch.uint8, device=device)
+    tasks = torch.arange(roots, device=device) % args.tasks
+    with torch.no_grad(), amp():
+        context = Context(model.encode(frames.repeat(capacity, 1, 1, 1)).view(capacity, roots, -1).transpose(0, 1),
+                          torch.randint(0, NUM_ACTIONS, (roots, capacity), device=device),
+                          torch.full((roots,), capacity, device=device))
+    max_depth = model.horizon - 1 - capacity
+    rng = random.Random(0)
+    depth = [[0] for _ in range(roots)]
+    tree = []
+    for k in range(1, args.sims + 1):
+        parent = [rng.choice([n for n, d in enumerate(depth[r]) if d < max_depth]) for r in range(roots)]
+        for r in range(roots):
+            depth[r].append(depth[r][parent[r]] + 1)
+        tree.append((torch.tensor(parent, device=device), torch.randint(0, NUM_ACTIONS, (roots,), device=device),
+                     torch.full((roots,), k, device=device)))
+
+    def search() -> tuple[float, float]:
+        with torch.no_grad(), amp():
+            _sync(device)
+            t0 = time.perf_counter()
+            session, _, _ = model.start_search(frames, tasks, context, num_nodes=args.sims + 1)
+            _sync(device)
+            t1 = time.perf_counter()
+            for parent, action, node in tree:
+                session.expand(parent, action, node)
+            _sync(device)
+            return t1 - t0, (time.perf_counter() - t1) / len(tree)
+
+    _reset_peak(device)
+    for _ in range(args.warmup):
+        search()
+    runs = [search() for _ in range(args.iters)]
+    return {"roots": roots, "context": capacity, "sims": args.sims,
+            "root_step_ms": 1e3 * sum(r[0] for r in runs) / len(runs),
+            "expand_ms": 1e3 * sum(r[1] for r in runs) / len(runs),
+            "peak_memory_mb": _peak_memory_mb(device)}
+
+
+def parameter_counts(cfg: ModelConfig, tasks: int, horizon: int) -> dict[int, dict[str, int]]:
+    counts = {}
+    for nlayer in PARAM_LAYERS:
+        with torch.device("meta"):
+            model = WorldModel(ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), tasks, NUM_ACTIONS, horizon)
+        counts[nlayer] = model.num_parameters()
+    return counts
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(prog=sys.argv[0], description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
+    p.add_argument("--nlayer", type=int, nargs="+", default=[2, 12])
+    p.add_argument("--batch", type=int, default=None, help="training sequences (default 256 on GPU, 16 on CPU)")
+    p.add_argument("--tasks", type=int, default=8)
+    p.add_argument("--horizon", type=int, default=10)
+    p.add_argument("--context", type=int, default=4, help="H_infer context steps of each root")
+    p.add_argument("--roots", type=int, default=64, help="nodes per recurrent step")
+    p.add_argument("--sims", type=int, default=None, help="simulations per search (default 50 on GPU, 10 on CPU)")
+    p.add_argument("--amp", choices=["auto", "bf16", "none"], default="auto", help="auto: bf16 on CUDA, none on CPU")
+    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--iters", type=int, default=None, help="timed repetitions (default 10 on GPU, 2 on CPU)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke run")
+    p.add_argument("--json", default=None, help="also write the numbers to this path")
+    args = p.parse_args()
+
+    torch.set_num_threads(1)
+    device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available()
+                          else "cpu" if args.device == "auto" else args.device)
+    gpu = device.type == "cuda"
+    cfg = ModelConfig()
+    if args.quick:
+        cfg = ModelConfig(latent_dim=64, nhead=4, encoder_channels=16, head_hidden=64)
+        args.batch = args.batch or args.tasks
+        args.roots = min(args.roots, 8)
+    args.batch = args.batch or (256 if gpu else 16)
+    args.sims = args.sims or (50 if gpu else 10)
+    args.iters = args.iters or (10 if gpu else 2)
+    use_bf16 = args.amp == "bf16" or (args.amp == "auto" and gpu)
+
+    def amp() -> Any:
+        return torch.autocast(device.type, dtype=torch.bfloat16) if use_bf16 else nullcontext()
+
+    name = torch.cuda.get_device_name(device) if gpu else f"cpu ({_cpu_name()})"
+    info = {"device": name,
+            "torch": torch.__version__, "threads": torch.get_num_threads(), "amp": "bf16" if use_bf16 else "fp32",
+            "config": {**asdict(cfg), "latent_norm": cfg.latent_norm.value, "heads": cfg.heads.value},
+            "tasks": args.tasks, "horizon": args.horizon}
+    print(f"device {info['device']}, torch {info['torch']}, {info['amp']}, {args.tasks} tasks, H={args.horizon}, "
+          f"D={cfg.latent_dim}, channels {cfg.encoder_channels}")
+
+    results: dict[str, Any] = {"train": {}, "search": {}}
+    for nlayer in args.nlayer:
+        torch.manual_seed(0)
+        model = WorldModel(ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), args.tasks, NUM_ACTIONS,
+                           args.horizon).to(device)
+        tr = bench_train(model, args, device, amp)
+        print(f"nlayer {nlayer:2d} train fwd+bwd: batch {tr['batch']} x H {tr['horizon']}: "
+              f"{tr['samples_per_s']:8.1f} samples/s ({tr['sec_per_step'] * 1e3:.0f} ms/step), "
+              f"peak {tr['peak_memory_mb']:.0f} MB")
+        se = bench_search(model, args, device, amp)
+        print(f"nlayer {nlayer:2d} search: {se['roots']} roots, context {se['context']}: root step "
+              f"{se['root_step_ms']:.1f} ms, expand {se['expand_ms']:.2f} ms/call "
+              f"({se['sims']} sims), peak {se['peak_memory_mb']:.0f} MB")
+        results["train"][nlayer], results["search"][nlayer] = tr, se
+        del model
+
+    counts = parameter_counts(cfg, args.tasks, args.horizon)
+    for nlayer, n in counts.items():
+        print(f"nlayer {nlayer:2d} parameters: total {n['total'] / 1e6:7.2f}M = encoder {n['encoder'] / 1e6:.2f}M "
+              f"+ backbone {n['backbone'] / 1e6:.2f}M + heads {n['heads'] / 1e6:.2f}M "
+              f"({args.tasks} x {n['heads_per_task'] / 1e6:.2f}M)")
+    results["parameters"] = counts
+    results["peak_memory_mb"] = max(r["peak_memory_mb"] for part in ("train", "search") for r in results[part].values())
+    print(f"peak memory ({'CUDA max allocated' if gpu else 'RSS'}): {results['peak_memory_mb']:.0f} MB")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({**info, **results}, fh, indent=2)

@@ -1,0 +1,33 @@
+"""Latent normalization after the encoder and after the next-latent head (paper eq. 6).
+
+SimNorm splits z into groups of V and applies a softmax with temperature tau to each group,
+bounding the latent's L1 norm; the paper finds this crucial for training stability. Softmax,
+sigmoid and identity are the ablation's alternatives.
+"""
+from __future__ import annotations
+
+from torch import Tensor, nn
+
+from unizero_mt.config import LatentNorm
+
+
+class LatentNormLayer(nn.Module):
+    def __init__(self, kind: LatentNorm, group_size: int = 8, temperature: float = 1.0):
+        super().__init__()
+        self.kind = LatentNorm(kind)
+        self.group_size = group_size
+        self.temperature = temperature
+
+    def forward(self, z: Tensor) -> Tensor:
+        if self.kind is LatentNorm.simnorm:
+            shape = z.shape
+            groups = z.reshape(*shape[:-1], -1, self.group_size)  # [..., D/V, V]
+            return (groups / self.temperature).softmax(-1).reshape(shape)
+        if self.kind is LatentNorm.softmax:
+            return z.softmax(-1)
+        if self.kind is LatentNorm.sigmoid:
+            return z.sigmoid()
+        return z
+
+    def extra_repr(self) -> str:
+        return f"{self.kind.value}, group_size={self.group_size}, temperature={self.temperature}"

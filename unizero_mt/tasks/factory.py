@@ -1,0 +1,29 @@
+"""One constructor for every game's batched envs, whatever benchmark it comes from."""
+from __future__ import annotations
+
+from unizero_mt.config import EnvConfig
+from unizero_mt.tasks.atari import FULL_ACTION_SPACE, AtariEnvs, _make_single
+from unizero_mt.tasks.minatar import NUM_ACTIONS as MINATAR_ACTIONS
+from unizero_mt.tasks.minatar import MinAtarEnvs
+from unizero_mt.tasks.registry import GAMES
+
+
+def make_envs(game: str, num_envs: int, cfg: EnvConfig, *, full_action_space: bool, training: bool, seed: int):
+    """``AtariEnvs`` or ``MinAtarEnvs`` (same methods: reset, step -> EnvStep, num_actions, close)."""
+    cls = MinAtarEnvs if GAMES[game].kind == "minatar" else AtariEnvs
+    return cls(game, num_envs, cfg, full_action_space=full_action_space, training=training, seed=seed)
+
+
+def action_count(game: str, cfg: EnvConfig, full_action_space: bool) -> int:
+    if GAMES[game].kind == "minatar":
+        if full_action_space:
+            return MINATAR_ACTIONS
+        from minatar import Environment
+
+        return len(Environment(GAMES[game].ale_id, sticky_action_prob=0.0).minimal_action_set())
+    if full_action_space:
+        return FULL_ACTION_SPACE
+    env = _make_single(game, cfg, full_action_space=False)
+    count = int(env.action_space.n)
+    env.close()
+    return count

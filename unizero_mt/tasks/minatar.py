@@ -1,0 +1,82 @@
+"""MinAtar games behind the same batched interface as the Atari envs.
+
+MinAtar states are (10, 10, C) boolean maps; each is drawn as a (3, 64, 64) uint8 RGB frame
+(one colour per channel, 6x upscaled, 2-pixel border) so the same encoder and the same code path
+serve both benchmarks. There are no lives, no frame skip and no reward clipping to apply.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from unizero_mt.config import EnvConfig
+from unizero_mt.tasks.atari import EnvStep
+from unizero_mt.tasks.registry import GAMES
+
+NUM_ACTIONS = 6
+_SCALE, _BORDER = 6, 2
+_PALETTE = np.array([[255, 80, 80], [80, 255, 80], [80, 80, 255], [255, 255, 80], [255, 80, 255],
+                     [80, 255, 255], [255, 160, 40], [160, 40, 255], [40, 160, 120], [200, 200, 200]], np.float32)
+
+
+def render(states: np.ndarray) -> np.ndarray:
+    """[N, 10, 10, C] bool -> [N, 3, 64, 64] uint8."""
+    channels = states.shape[-1]
+    rgb = np.minimum(states.astype(np.float32) @ _PALETTE[:channels], 255).astype(np.uint8)  # [N, 10, 10, 3]
+    big = rgb.repeat(_SCALE, axis=1).repeat(_SCALE, axis=2)  # [N, 60, 60, 3]
+    frames = np.zeros((states.shape[0], 64, 64, 3), np.uint8)
+    frames[:, _BORDER:_BORDER + 60, _BORDER:_BORDER + 60] = big
+    return np.ascontiguousarray(frames.transpose(0, 3, 1, 2))
+
+
+class MinAtarEnvs:
+    """``num_envs`` copies of one MinAtar game stepped together (a cheap Python loop: ~100k steps/s)."""
+
+    def __init__(self, game: str, num_envs: int, cfg: EnvConfig, *, full_action_space: bool, training: bool,
+                 seed: int):
+        from minatar import Environment
+
+        self.game = game
+        self.num_envs = num_envs
+        self._envs = [Environment(GAMES[game].ale_id, sticky_action_prob=0.0) for _ in range(num_envs)]
+        for i, env in enumerate(self._envs):
+            env.seed(seed + i)
+        self._actions = (np.arange(NUM_ACTIONS) if full_action_space
+                         else np.asarray(self._envs[0].minimal_action_set()))
+        self.num_actions = len(self._actions)
+        self.max_steps = cfg.max_episode_frames // cfg.frame_skip
+        self._returns = np.zeros(num_envs)
+        self._lengths = np.zeros(num_envs, dtype=np.int64)
+
+    def _frames(self) -> np.ndarray:
+        return render(np.stack([env.state() for env in self._envs]))
+
+    def reset(self) -> np.ndarray:
+        for env in self._envs:
+            env.reset()
+        self._returns[:] = 0
+        self._lengths[:] = 0
+        return self._frames()
+
+    def step(self, actions: np.ndarray) -> EnvStep:
+        n = self.num_envs
+        reward = np.zeros(n, np.float32)
+        terminated = np.zeros(n, bool)
+        for i, (env, a) in enumerate(zip(self._envs, np.asarray(actions))):
+            reward[i], terminated[i] = env.act(int(self._actions[a]))
+        self._returns += reward
+        self._lengths += 1
+        truncated = ~terminated & (self._lengths >= self.max_steps)
+        episode_end = terminated | truncated
+        final_obs = self._frames()
+        episode_return = np.where(episode_end, self._returns, np.nan)
+        episode_length = np.where(episode_end, self._lengths, 0)
+        for i in np.flatnonzero(episode_end):
+            self._envs[i].reset()
+            self._returns[i] = 0
+            self._lengths[i] = 0
+        obs = self._frames() if episode_end.any() else final_obs
+        return EnvStep(obs, reward, np.clip(reward, -1, 1), terminated, episode_end, truncated, final_obs,
+                       episode_return, episode_length)
+
+    def close(self) -> None:
+        pass
