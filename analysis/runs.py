@@ -106,15 +106,19 @@ def load_run_info(run_dir: str | Path) -> dict[str, Any]:
     env_steps = info.get("env_steps") or {}
     if not isinstance(env_steps, dict):
         raise RunLoadError(f"{path}: env_steps must map game to steps, got {env_steps!r}")
+    try:
+        numbers = {f: int(info[f]) for f in ("nlayer", "params", "seed")}
+        env_steps_total = int(sum(env_steps.values()))
+    except (TypeError, ValueError) as e:
+        raise RunLoadError(f"{path}: nlayer, params, seed and env_steps must be integers "
+                           f"({e})") from None
     return {
         "run": str(info.get("name") or run_dir.name),
-        "nlayer": int(info["nlayer"]),
-        "params": int(info["params"]),
-        "seed": int(info["seed"]),
+        **numbers,
         "suite": str(info.get("suite") or ""),
         "games": list(info.get("games") or []),
         "status": str(info.get("status") or "unknown"),
-        "env_steps_total": int(sum(env_steps.values())),
+        "env_steps_total": env_steps_total,
         "updates": info.get("updates"),
         "wall_time_s": info.get("wall_time_s"),
         "last_normalized_mean": info.get("last_normalized_mean"),
@@ -205,7 +209,8 @@ def load_runs(paths: str | Path | Iterable[str | Path]) -> Runs:
             evals.append(load_eval(run_dir, info))
     eval_df = pd.concat(evals, ignore_index=True)
     eval_df = eval_df.astype({"nlayer": int, "params": int, "seed": int, "env_steps": "int64"})
-    return Runs(runs=pd.DataFrame(infos), eval=eval_df, manifests=manifests)
+    runs_df = pd.DataFrame(infos).sort_values(["nlayer", "seed", "run"], ignore_index=True)
+    return Runs(runs=runs_df, eval=eval_df, manifests=manifests)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -8,6 +8,7 @@ and evaluate/checkpoint on schedule. Rerunning in the same run folder resumes.
 """
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -95,6 +96,14 @@ def _train_rows(update: int, env_steps: int, games: list[str], results: list[dic
     return rows
 
 
+def weights_digest(model: torch.nn.Module) -> str:
+    """SHA-1 of all parameters' bytes: equal digests mean bit-identical weights (checked across ranks)."""
+    digest = hashlib.sha1()
+    for p in model.parameters():
+        digest.update(p.detach().float().cpu().numpy().tobytes())
+    return digest.hexdigest()
+
+
 def _per_task_params(model: torch.nn.Module) -> dict[str, bool]:
     """Names of the parameters stacked over tasks (per-task heads), for gradient averaging."""
     if getattr(model, "num_head_sets", 1) == 1:
@@ -178,7 +187,8 @@ def train(cfg: Config, run_dir: Path) -> dict:
         state = {"model": model.state_dict(), "learner": learner.state_dict(), "env_steps": env_steps,
                  "wall_time_s": wall_before + time.time() - start} if ctx.is_main else None
         rank_state = {"numpy_rng": rng.bit_generator.state, "search_rng": search_rng.get_state(),
-                      "torch_rng": torch.get_rng_state()}
+                      "torch_rng": torch.get_rng_state(), "tasks": games, "weights_sha1": weights_digest(model),
+                      "collected": {g: int(r.written.sum()) for g, r in zip(games, replays)}}
         checkpoint.save(run_dir, env_steps, state, replays, rank_state, ctx)
 
     _save_hook.append(save_checkpoint)

@@ -1,0 +1,50 @@
+"""Both analysis notebooks execute headless against a sweep folder and write their figures."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pytest
+from nbclient import NotebookClient
+
+from analysis import tsne
+from test_analysis import GAMES8, write_sweep
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+
+
+def execute(name: str) -> nbformat.NotebookNode:
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    NotebookClient(nb, timeout=300, kernel_name="python3",
+                   resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
+    return nb
+
+
+def test_scaling_notebook(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    sweep = write_sweep(tmp_path / "sweep")
+    out = tmp_path / "figures"
+    monkeypatch.setenv("UNIZERO_SWEEP_DIR", str(sweep))
+    monkeypatch.setenv("UNIZERO_ANALYSIS_OUT", str(out))
+    monkeypatch.setenv("UNIZERO_ENV_STEPS", "50000")
+    nb = execute("scaling.ipynb")
+    for stem in ("curves_per_game", "curves_aggregate", "scaling"):
+        for ext in ("png", "pdf"):
+            assert (out / f"{stem}.{ext}").stat().st_size > 0
+    assert (out / "scaling.csv").is_file()
+    images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
+              if "image/png" in o.get("data", {})]
+    assert len(images) == 3
+
+
+def test_tsne_notebook_on_saved_latents(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(0)
+    latents = {g: rng.normal(5.0 * i, 1.0, size=(tsne.TRANSITIONS_PER_GAME, 32))
+               for i, g in enumerate(GAMES8)}
+    path = tsne.save_latents(latents, tmp_path / "latents.npz")
+    monkeypatch.delenv("UNIZERO_RUN_DIR", raising=False)
+    monkeypatch.setenv("UNIZERO_LATENTS", str(path))
+    execute("tsne.ipynb")
+    coords = (tmp_path / "tsne.csv").read_text().splitlines()
+    assert len(coords) == 1 + len(GAMES8) * tsne.TRANSITIONS_PER_GAME
+    assert (tmp_path / "tsne.png").stat().st_size > 0
