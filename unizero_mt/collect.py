@@ -6,7 +6,6 @@ policy targets and root values cross from the device to the host.
 """
 from __future__ import annotations
 
-from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,13 +14,10 @@ import torch
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import ContextWindow
+from unizero_mt.precision import autocast, uses_bf16
 from unizero_mt.search.mcts import SearchOutput, run_search
 from unizero_mt.tasks.atari import EnvStep
 from unizero_mt.tasks.factory import make_envs
-
-
-def autocast_for(device: torch.device):
-    return torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext()
 
 
 class Actor:
@@ -44,6 +40,7 @@ class Actor:
         self.legal = legal[self.task_ids]  # [S, A]
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device)
         self.obs = np.concatenate([env.reset() for env in self.envs])  # [S, 3, 64, 64]
+        self.bf16 = uses_bf16(self.device, cfg.train.precision)
 
     def reset(self) -> None:
         """Start fresh episodes everywhere (envs are seeded once, at construction)."""
@@ -55,7 +52,7 @@ class Actor:
         """Root step + MCTS for every slot; returns the search output and the root latents [S, D]."""
         self.model.eval()
         frames = torch.from_numpy(self.obs).to(self.device, non_blocking=True)
-        with autocast_for(self.device):
+        with autocast(self.device, self.bf16):
             session, root, latents = self.model.start_search(
                 frames, self.task_ids, self.context.gather(self.slots), self.cfg.search.num_simulations + 1)
             out = run_search(session, root, self.legal, self.cfg.search, add_noise=self.training,

@@ -32,6 +32,12 @@ class TargetUpdate(str, Enum):
     none = "none"
 
 
+class Precision(str, Enum):
+    auto = "auto"  # bf16 autocast where the device computes bf16 natively (CUDA, AMX/AVX-512 BF16 CPUs)
+    fp32 = "fp32"
+    bf16 = "bf16"
+
+
 class WandbMode(str, Enum):
     disabled = "disabled"
     offline = "offline"
@@ -127,6 +133,7 @@ class TrainConfig:
     collect_steps_per_iter: int = 400  # batched steps (every env of every task once) between update phases
     checkpoint_interval: int = 20_000  # env steps per task
     device: str = "auto"
+    precision: Precision = Precision.auto
     seed: int = 0
     resume: bool = True
 

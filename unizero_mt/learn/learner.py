@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import copy
 import math
-from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Callable
 
@@ -15,6 +14,8 @@ from unizero_mt.data.replay import Windows
 from unizero_mt.learn.losses import LossCoefficients, LossInputs, unizero_loss
 from unizero_mt.learn.reanalyze import reanalyze_policies
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
+from unizero_mt.precision import autocast, uses_bf16
+from unizero_mt.profiling import StageTimer, stage
 
 
 @dataclass
@@ -66,21 +67,21 @@ class Learner:
                                      cfg.train.value_coef, cfg.train.entropy_coef)
         self.updates = 0
         self.skipped = 0
+        self.bf16 = uses_bf16(self.device, cfg.train.precision)
+        self.timer: StageTimer | None = None  # benchmarks install one to split an update's time
 
     def _autocast(self):
-        if self.device.type == "cuda":
-            return torch.autocast("cuda", dtype=torch.bfloat16)
-        return nullcontext()
+        return autocast(self.device, self.bf16)
 
     @torch.no_grad()
     def _targets(self, w: DeviceWindows) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Target latents [B, H, D], n-step values [B, H] and their mask, from the target model."""
         h, n = self.train_cfg.horizon, self.train_cfg.td_steps
-        b = w.frames.shape[0]
         self.target.eval()
         with self._autocast():
-            target_latents = self.target.encode(w.frames[:, 1:h + 1].flatten(0, 1)).view(b, h, -1)
-            shifted = self.target(w.frames[:, n:n + h], w.actions[:, n:n + h], w.task_ids)
+            encoded = self.target.encode(w.frames[:, 1:h + n])  # rows 1..H+n-1, each frame encoded once
+            target_latents = encoded[:, :h]  # rows 1..H
+            shifted = self.target.forward_latents(encoded[:, n - 1:n - 1 + h], w.actions[:, n:n + h], w.task_ids)
         bootstrap = self.target.support.to_scalar(shifted.value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
                                                   n, self.train_cfg.discount, h)
@@ -89,43 +90,49 @@ class Learner:
     def update(self, windows: Windows, rng: np.random.Generator, search_generator: torch.Generator) -> dict:
         """One step; returns per-task loss terms (numpy) and scalars. Non-finite losses skip the step."""
         h = self.train_cfg.horizon
-        w = to_device(windows, self.device)
+        t = self.timer
+        with stage(t, "to_device"):
+            w = to_device(windows, self.device)
         policy_target = w.policy[:, :h]
         if self.train_cfg.reanalyze_fraction > 0:
             chosen = np.flatnonzero(rng.random(len(windows.task_ids)) < self.train_cfg.reanalyze_fraction)
             if chosen.size:
-                with self._autocast():
+                with stage(t, "reanalyze"), self._autocast():
                     policy_target = reanalyze_policies(self.model, w, torch.from_numpy(chosen).to(self.device),
                                                        policy_target, self.legal, self.cfg, search_generator)
-        target_latents, values, value_mask = self._targets(w)
-        masks = step_masks(w.has_action, w.same_episode, h)
-        support = self.model.support
-        self.model.train()
-        with self._autocast():
-            out = self.model(w.frames[:, :h], w.actions[:, :h], w.task_ids)
-        inputs = LossInputs(
-            next_latents=out.next_latents, target_latents=target_latents,
-            reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),
-            policy_logits=out.policy_logits, policy_target=policy_target,
-            value_logits=out.value_logits, value_target=support.two_hot(values),
-            step_mask=masks.step, latent_mask=masks.latent, value_mask=masks.value & value_mask,
-            legal=self.legal[w.task_ids], task_ids=w.task_ids)
-        _, terms = unizero_loss(inputs, self.coef, self.num_tasks)
-        loss = terms["total"][self.own_tasks].mean()
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.grad_sync is not None:
-            self.grad_sync()
-        # A non-finite loss on any rank makes the (averaged) gradient non-finite: every rank skips together.
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.train_cfg.grad_clip)
-        logged = {k: v.detach()[self.own_tasks].cpu().numpy() for k, v in terms.items()}
-        if not (torch.isfinite(grad_norm) and torch.isfinite(loss)):
+        with stage(t, "targets"):
+            target_latents, values, value_mask = self._targets(w)
+        with stage(t, "forward_backward"):
+            masks = step_masks(w.has_action, w.same_episode, h)
+            support = self.model.support
+            self.model.train()
+            with self._autocast():
+                out = self.model(w.frames[:, :h], w.actions[:, :h], w.task_ids)
+            inputs = LossInputs(
+                next_latents=out.next_latents, target_latents=target_latents,
+                reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),
+                policy_logits=out.policy_logits, policy_target=policy_target,
+                value_logits=out.value_logits, value_target=support.two_hot(values),
+                step_mask=masks.step, latent_mask=masks.latent, value_mask=masks.value & value_mask,
+                legal=self.legal[w.task_ids], task_ids=w.task_ids)
+            _, terms = unizero_loss(inputs, self.coef, self.num_tasks)
+            loss = terms["total"][self.own_tasks].mean()
             self.optimizer.zero_grad(set_to_none=True)
-            self.skipped += 1
-            return {"skipped": True, "loss": float(loss.detach()), "terms": logged}
-        self.optimizer.step()
+            loss.backward()
+        with stage(t, "optimizer"):
+            if self.grad_sync is not None:
+                self.grad_sync()
+            # A non-finite loss on any rank makes the (averaged) gradient non-finite: every rank skips together.
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.train_cfg.grad_clip)
+            logged = {k: v.detach()[self.own_tasks].cpu().numpy() for k, v in terms.items()}
+            if not (torch.isfinite(grad_norm) and torch.isfinite(loss)):
+                self.optimizer.zero_grad(set_to_none=True)
+                self.skipped += 1
+                return {"skipped": True, "loss": float(loss.detach()), "terms": logged}
+            self.optimizer.step()
         self.updates += 1
-        self._update_target()
+        with stage(t, "ema"):
+            self._update_target()
         return {"skipped": False, "loss": float(loss.detach()), "grad_norm": float(grad_norm), "terms": logged}
 
     @torch.no_grad()

@@ -18,7 +18,7 @@ Statistics:
     edge (n, s) is ``reward[child] + discount * value_sum[child] / visits[child]``.
   * ``edges[n, :, s]`` caches what PUCT reads per child slot (prior, visits, Q) and ``node_stats[n]``
     what it reads per node (mean value, sqrt(sum_b N) * (c1 + log(...))), both refreshed by the
-    backup, so that one selection step reads two rows instead of gathering child by child.
+    backup, so that one selection step reads three rows instead of gathering child by child.
   * ``q_min``/``q_max`` are per-tree running min/max of every edge Q produced by a backup (the
     MuZero/LightZero variant, as DESIGN.md asks for "the tree's min/max").
 """

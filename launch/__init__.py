@@ -1,0 +1,1 @@
+"""Sweep launching: `python -m launch.sweep` (Slurm job arrays or local processes) and `python -m launch.status`."""

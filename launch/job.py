@@ -1,0 +1,120 @@
+"""The job every backend runs: compose the config, train in the run folder, requeue on preemption.
+
+``TrainJob`` is a ``submitit.helpers.Checkpointable``: when Slurm (or the local executor) signals a
+timeout or preemption, submitit calls ``checkpoint()``, which saves the training state immediately and
+returns a resubmission of the job. The resubmitted job trains in the same run folder, so it resumes
+from that checkpoint. The run folder's ``launch.json`` records the job's state and requeues, which lets
+``launch.status`` report them from the run folders alone.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, replace
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import submitit
+
+LAUNCH_FILE = "launch.json"
+LIVE_STATES = ("running", "requeued")
+
+
+def now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """A JSON object, or {} when the file is missing or half-written (status must never crash on one run)."""
+    try:
+        data = json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write atomically, so a reader never sees a partial file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def env_steps_reached(run_dir: Path) -> int:
+    """The smallest per-task env-step count in run.json (0 before training starts)."""
+    steps = read_json(run_dir / "run.json").get("env_steps") or {}
+    return min(steps.values(), default=0)
+
+
+def record_event(run_dir: Path, state: str, **fields: Any) -> None:
+    """Set the job's state in launch.json and append it to the event history."""
+    path = run_dir / LAUNCH_FILE
+    data = read_json(path)
+    event = {"time": now(), "state": state, "env_steps": env_steps_reached(run_dir), **fields}
+    data.update({k: v for k, v in event.items() if k != "time"}, updated=event["time"])
+    data.setdefault("events", []).append(event)
+    write_json(path, data)
+
+
+def _job_id() -> str | None:
+    """The scheduler's id of the current job; None when called outside submitit."""
+    try:
+        return str(submitit.JobEnvironment().job_id)
+    except RuntimeError:
+        return None
+
+
+@dataclass
+class TrainJob(submitit.helpers.Checkpointable):
+    """One sweep job: train ``overrides`` in ``run_dir``, requeueing at most ``max_requeues`` times.
+
+    ``requeues`` travels inside the pickled resubmission, so a requeued job knows its remaining budget
+    without trusting files a crash may have left behind; a new ``launch.sweep`` submission starts afresh.
+    """
+
+    overrides: list[str]
+    run_dir: str
+    max_requeues: int = 3
+    torch_threads: int | None = None
+    requeues: int = 0
+
+    def __call__(self) -> dict:
+        """Train to completion; torch is imported here so the thread count is set before it starts."""
+        run_dir = Path(self.run_dir)
+        if self.torch_threads:
+            os.environ["OMP_NUM_THREADS"] = str(self.torch_threads)
+        import torch
+
+        from unizero_mt.hydra_app import compose
+        from unizero_mt.train import train
+
+        if self.torch_threads:
+            torch.set_num_threads(self.torch_threads)
+        record_event(run_dir, "running", job_id=_job_id(), pid=os.getpid(), requeues=self.requeues,
+                     max_requeues=self.max_requeues)
+        try:
+            summary = train(compose(self.overrides), run_dir)
+        except KeyboardInterrupt:
+            record_event(run_dir, "cancelled")
+            raise
+        except BaseException as err:
+            if read_json(run_dir / LAUNCH_FILE).get("state") not in ("requeued", "stopped"):
+                record_event(run_dir, "failed", error=f"{type(err).__name__}: {err}"[:500])
+            raise
+        record_event(run_dir, "done")
+        return summary
+
+    def checkpoint(self, *args: Any, **kwargs: Any) -> submitit.helpers.DelayedSubmission | None:
+        """Save the training state now, then resubmit (or, past the requeue budget, stop)."""
+        from unizero_mt.train import checkpoint_now
+
+        run_dir = Path(self.run_dir)
+        saved = checkpoint_now()
+        if self.requeues >= self.max_requeues:
+            record_event(run_dir, "stopped", saved=saved,
+                         reason=f"preempted or timed out after {self.requeues} requeue(s) (--max-requeues)")
+            return None
+        record_event(run_dir, "requeued", saved=saved, requeues=self.requeues + 1)
+        return submitit.helpers.DelayedSubmission(replace(self, requeues=self.requeues + 1), *args, **kwargs)

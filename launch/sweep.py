@@ -1,0 +1,210 @@
+"""Launch a layer-count sweep:
+
+    python -m launch.sweep --suite atari8 --nlayers 4 8 12 --seeds 0 1 2 --backend slurm \\
+        --sweep-dir DIR [options] -- <training overrides>
+
+One job per (nlayer, seed) trains in ``DIR/runs/nl{n}_s{seed}``; ``DIR/manifest.json`` records the jobs.
+Rerunning the command on the same DIR resumes unfinished runs from their checkpoints and skips done ones.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from launch.backends import DRY_RUN_SCRIPT, SlurmOptions, require_slurm, run_local, sbatch_script, submit_slurm
+from launch.job import LAUNCH_FILE, LIVE_STATES, read_json
+from launch.manifest import RUNS_DIR, JobEntry, LaunchError, Manifest
+
+SWEEP_KEYS = {"model.nlayer": "--nlayers", "train.seed": "--seeds", "tasks": "--suite"}
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
+    """Split ``argv`` at ``--``: launcher options before, training overrides after."""
+    split = argv.index("--") if "--" in argv else len(argv)
+    p = argparse.ArgumentParser(prog="python -m launch.sweep", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suite", default="atari8", help="task suite: a file name under conf/tasks/ (%(default)s)")
+    p.add_argument("--nlayers", type=int, nargs="+", default=[4, 8, 12], help="model.nlayer values (%(default)s)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="train.seed values (%(default)s)")
+    p.add_argument("--backend", choices=["slurm", "local"], required=True)
+    p.add_argument("--sweep-dir", type=Path, required=True, help="folder for manifest.json and runs/")
+    p.add_argument("--max-parallel", type=int, help="jobs running at once (slurm default: all; "
+                   "local default: max(1, cores // 2))")
+    p.add_argument("--max-requeues", type=int, default=3, help="requeues per job after preemption/timeout (%(default)s)")
+    p.add_argument("--dry-run", action="store_true", help="write the manifest (and the sbatch script) only")
+    p.add_argument("--rerun-done", action="store_true", help="also resubmit runs whose run.json says done")
+    p.add_argument("--force", action="store_true", help="resubmit runs whose launch.json says running/requeued")
+    s = p.add_argument_group("resources (Slurm; --time-min, --signal-delay-s and --cpus-per-job also local)")
+    s.add_argument("--partition")
+    s.add_argument("--account")
+    s.add_argument("--qos")
+    s.add_argument("--constraint")
+    s.add_argument("--gpus-per-job", type=int, default=1,
+                   help="GPUs per job; the job runs one training process, which uses one of them (%(default)s)")
+    s.add_argument("--cpus-per-job", type=int, help="Slurm --cpus-per-task and torch threads per job "
+                   "(default: 8 on slurm; max(1, cores // (2 * max-parallel)) locally)")
+    s.add_argument("--mem-gb", type=int, default=64, help="(%(default)s)")
+    s.add_argument("--time-min", type=int, help="time limit per job and per requeue (default: 1440 on slurm, "
+                   "10080 locally)")
+    s.add_argument("--signal-delay-s", type=int, default=300,
+                   help="seconds before the time limit at which the job checkpoints; saving 8 tasks' replay "
+                   "takes a while (%(default)s)")
+    s.add_argument("--job-name", help="default: unizero-<suite>")
+    s.add_argument("--setup", action="append", default=[], help="shell line run before the job (repeatable)")
+    s.add_argument("--sbatch", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other sbatch option, e.g. --sbatch exclude=node3 (repeatable)")
+    args = p.parse_args(argv[:split])
+    _check_args(p, args)
+    return args, argv[split + 1:]
+
+
+def _check_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    for option, values in (("--nlayers", args.nlayers), ("--seeds", args.seeds)):
+        if len(set(values)) != len(values):
+            p.error(f"{option}: repeated value in {values}")
+    if min(args.nlayers) < 1:
+        p.error(f"--nlayers: values must be >= 1, got {args.nlayers}")
+    if min(args.seeds) < 0:
+        p.error(f"--seeds: values must be >= 0, got {args.seeds}")
+    for option in ("max_parallel", "time_min", "mem_gb", "cpus_per_job"):
+        value = getattr(args, option)
+        if value is not None and value < 1:
+            p.error(f"--{option.replace('_', '-')}: must be >= 1, got {value}")
+    for option in ("max_requeues", "gpus_per_job", "signal_delay_s"):
+        if getattr(args, option) < 0:
+            p.error(f"--{option.replace('_', '-')}: must be >= 0, got {getattr(args, option)}")
+    if args.time_min is None:
+        args.time_min = 1440 if args.backend == "slurm" else 10080
+    if args.signal_delay_s >= args.time_min * 60:
+        p.error(f"--signal-delay-s: {args.signal_delay_s} s must be shorter than --time-min ({args.time_min} min)")
+    bad = [a for a in args.sbatch if "=" not in a]
+    if bad:
+        p.error(f"--sbatch: expected KEY=VALUE, got {bad}")
+
+
+def check_overrides(overrides: list[str]) -> None:
+    """Reject overrides the sweep sets itself, or that would break resuming after a requeue."""
+    for override in overrides:
+        key, eq, value = override.lstrip("+~").partition("=")
+        if not eq:
+            raise LaunchError(f"training override {override!r}: expected key=value (launcher options go before --)")
+        if key in SWEEP_KEYS:
+            raise LaunchError(f"training override {override!r}: the sweep sets {key}; use {SWEEP_KEYS[key]}")
+        if key.startswith("hydra."):
+            raise LaunchError(f"training override {override!r}: hydra.* is not used by launch.sweep; "
+                             "each run's folder is <sweep-dir>/runs/<name>")
+        if key == "train.resume" and value.lower() in ("false", "0", "no"):
+            raise LaunchError(f"training override {override!r}: requeued jobs must resume; drop it")
+
+
+def validate_config(overrides: list[str], option_hint: str) -> None:
+    """Compose the job's config now, so a typo fails here and not after hours in the queue."""
+    from hydra.errors import HydraException
+
+    from unizero_mt.hydra_app import compose
+
+    try:
+        compose(overrides)
+    except HydraException as err:
+        raise LaunchError(f"config error ({option_hint}): {err}") from None
+
+
+def build_entries(args: argparse.Namespace, overrides: list[str]) -> list[JobEntry]:
+    runs = args.sweep_dir.absolute() / RUNS_DIR
+    entries = []
+    for nlayer in args.nlayers:
+        for seed in args.seeds:
+            name = f"nl{nlayer}_s{seed}"
+            job_overrides = [f"tasks={args.suite}", *overrides, f"model.nlayer={nlayer}", f"train.seed={seed}"]
+            entries.append(JobEntry(name=name, nlayer=nlayer, seed=seed, run_dir=str(runs / name),
+                                    overrides=job_overrides, backend=args.backend))
+    return entries
+
+
+def to_submit(entry: JobEntry, args: argparse.Namespace) -> bool:
+    """Skip runs that are finished or still alive elsewhere; say why."""
+    run_dir = Path(entry.run_dir)
+    if read_json(run_dir / "run.json").get("status") == "done" and not args.rerun_done:
+        print(f"[sweep] {entry.name}: already done, skipped (--rerun-done to resubmit)")
+        entry.mark("done")
+        return False
+    if args.force:
+        return True
+    launch = read_json(run_dir / LAUNCH_FILE)
+    if launch.get("state") in LIVE_STATES:
+        print(f"[sweep] {entry.name}: launch.json says {launch['state']} (updated {launch.get('updated')}), "
+              "skipped; pass --force if that job is gone")
+        return False
+    if not launch and entry.state in ("submitted", "running"):
+        print(f"[sweep] {entry.name}: {entry.state} as {entry.backend} job {entry.job_id} and not started yet, "
+              "skipped; pass --force if that job is gone")
+        return False
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        return launch(argv)
+    except LaunchError as err:
+        print(f"launch.sweep: error: {err}", file=sys.stderr)
+        return 2
+
+
+def launch(argv: list[str]) -> int:
+    """Parse, validate every job's config, update the manifest, then submit (or only plan, with --dry-run)."""
+    args, overrides = parse_args(argv)
+    check_overrides(overrides)
+    cores = _cores()
+    local = args.backend == "local"
+    if not local and not args.dry_run:
+        require_slurm()
+    max_parallel = args.max_parallel or (max(1, cores // 2) if local else len(args.nlayers) * len(args.seeds))
+    cpus = args.cpus_per_job or (max(1, cores // (2 * max_parallel)) if local else 8)
+    entries = build_entries(args, overrides)
+    for entry in entries:
+        validate_config(entry.overrides, f"--suite {args.suite} and the overrides after --")
+
+    args.sweep_dir.mkdir(parents=True, exist_ok=True)
+    manifest = Manifest(args.sweep_dir)
+    manifest.command = ["python", "-m", "launch.sweep", *argv]
+    manifest.args = {**{k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+                     "overrides": overrides, "max_parallel": max_parallel, "cpus_per_job": cpus}
+    entries = [manifest.add(e) for e in entries]
+    todo = [e for e in entries if to_submit(e, args)]
+    options = SlurmOptions(partition=args.partition, account=args.account, qos=args.qos,
+                           constraint=args.constraint, gpus_per_job=args.gpus_per_job, cpus_per_job=cpus,
+                           mem_gb=args.mem_gb, time_min=args.time_min, signal_delay_s=args.signal_delay_s,
+                           job_name=args.job_name or f"unizero-{args.suite}", setup=args.setup,
+                           sbatch_args=dict(a.split("=", 1) for a in args.sbatch))
+    print(f"[sweep] {len(todo)} of {len(entries)} job(s) to {'plan' if args.dry_run else 'launch'} on "
+          f"{args.backend}, at most {max_parallel} at once; manifest {manifest.path}", flush=True)
+    if args.dry_run:
+        for entry in todo:
+            entry.mark("dry-run", backend=args.backend)
+            print(f"[sweep] {entry.name}: {' '.join(entry.overrides)}")
+        if not local and todo:
+            script = args.sweep_dir / DRY_RUN_SCRIPT
+            script.write_text(sbatch_script(args.sweep_dir, len(todo), options, max_parallel))
+            print(f"[sweep] sbatch script written to {script}")
+        manifest.save()
+        return 0
+    manifest.save()
+    if not todo:
+        return 0
+    if local:
+        ok = run_local(args.sweep_dir, todo, manifest, max_parallel, args.max_requeues, args.time_min,
+                       args.signal_delay_s, cpus)
+        return 0 if ok else 1
+    submit_slurm(args.sweep_dir, todo, manifest, options, max_parallel, args.max_requeues)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Shared benchmark plumbing: options, device facts, JSON output and side-by-side baselines."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import torch
+
+
+def add_common_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is stable on small CPUs)")
+    parser.add_argument("--json", help="write the numbers to this JSON file")
+    parser.add_argument("--baseline", help="an earlier JSON of the same bench: print the ratio to it")
+
+
+def setup(args: argparse.Namespace) -> torch.device:
+    torch.set_num_threads(args.threads)
+    if args.device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(args.device)
+
+
+def device_facts(device: torch.device) -> dict[str, Any]:
+    facts = {"device": str(device), "torch": torch.__version__, "threads": torch.get_num_threads(),
+             "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()}
+    if device.type == "cuda":
+        facts["gpu"] = torch.cuda.get_device_name(device)
+    return facts
+
+
+def reset_peak_memory(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+
+
+def peak_memory_mb(device: torch.device) -> float:
+    """Peak GPU memory allocated, or this process's peak RSS on CPU."""
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def report(name: str, config: dict, numbers: dict[str, float], args: argparse.Namespace,
+           device: torch.device) -> None:
+    """Print the numbers (with ratios to ``--baseline``) and write ``--json``."""
+    baseline = {}
+    if args.baseline:
+        path = Path(args.baseline)
+        if not path.exists():
+            raise SystemExit(f"--baseline {path}: no such file")
+        baseline = json.loads(path.read_text()).get("numbers", {})
+    print(f"{name} on {device}:")
+    for key, value in numbers.items():
+        line = f"  {key:36s} {value:12.4g}"
+        if key in baseline and baseline[key]:
+            line += f"   (baseline {baseline[key]:.4g}, ratio {value / baseline[key]:.2f}x)"
+        print(line)
+    if args.json:
+        out = {"bench": name, **device_facts(device), "config": config, "numbers": numbers}
+        Path(args.json).write_text(json.dumps(out, indent=2, default=str))
+        print(f"wrote {args.json}")

@@ -1,0 +1,76 @@
+"""Learner throughput on a balanced multitask minibatch, with the time split of one update.
+
+    python -m unizero_mt.bench train [--updates N] [--json OUT] [--baseline OLD] -- [hydra overrides]
+
+Default: the reference config (2 Atari tasks x 32 windows x H=10 = batch 64, 768-wide 2-layer
+transformer, conv encoder with 64 channels); replay filled with random frames.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from unizero_mt.bench.common import add_common_args, peak_memory_mb, report, reset_peak_memory, setup
+from unizero_mt.data.replay import TaskReplay, sample_balanced
+from unizero_mt.hydra_app import compose
+from unizero_mt.learn.learner import Learner
+from unizero_mt.profiling import StageTimer
+from unizero_mt.run_setup import build_model, legal_actions
+
+REFERENCE = ["tasks=atari2", "model=single", "train.task_batch_size=32", "train.reanalyze_fraction=0"]
+
+
+def filled_replays(num_tasks: int, num_actions: int, rows: int, seed: int) -> list[TaskReplay]:
+    rng = np.random.default_rng(seed)
+    replays = [TaskReplay(rows * 2, 2, num_actions, k) for k in range(num_tasks)]
+    for replay in replays:
+        for t in range(rows):
+            replay.add_step(rng.integers(0, 255, (2, 3, 64, 64), dtype=np.uint8), rng.integers(0, num_actions, 2),
+                            rng.random(2).astype(np.float32), np.zeros(2, np.float32), rng.random(2) < 0.01,
+                            np.full((2, num_actions), 1 / num_actions, np.float32), np.zeros(2, np.float32),
+                            rng.random(2) < 0.005, rng.integers(0, 255, (2, 3, 64, 64), dtype=np.uint8))
+    return replays
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_args(parser)
+    parser.add_argument("--updates", type=int, default=3)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("overrides", nargs="*", help="hydra overrides (after --); default: the reference config")
+    args = parser.parse_args()
+    device = setup(args)
+    overrides = args.overrides or REFERENCE
+    cfg = compose([*overrides, f"train.device={device}"])
+    legal = legal_actions(cfg, device)
+    model = build_model(cfg, legal)
+    learner = Learner(model, cfg, legal)
+    window = cfg.train.horizon + cfg.train.td_steps
+    replays = filled_replays(len(cfg.tasks.games), legal.shape[1], 200, cfg.train.seed)
+    rng = np.random.default_rng(0)
+    generator = torch.Generator(device=device).manual_seed(0)
+    batch = cfg.train.task_batch_size * len(replays)
+    print(f"train bench: {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
+          f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}", flush=True)
+    for _ in range(args.warmup):
+        learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
+    timer = StageTimer(device)
+    learner.timer = timer
+    reset_peak_memory(device)
+    start = time.perf_counter()
+    for _ in range(args.updates):
+        with timer("sample"):
+            windows = sample_balanced(replays, cfg.train.task_batch_size, window, rng)
+        learner.update(windows, rng, generator)
+    elapsed = time.perf_counter() - start
+    numbers = {"updates_per_s": args.updates / elapsed, "samples_per_s": args.updates * batch / elapsed,
+               "seconds_per_update": elapsed / args.updates, "peak_memory_mb": peak_memory_mb(device)}
+    numbers.update({f"split_{k}_s": v / args.updates for k, v in timer.totals.items()})
+    report("train", {"overrides": overrides, "batch": batch}, numbers, args, device)
+
+
+if __name__ == "__main__":
+    main()
