@@ -15,6 +15,7 @@ from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import ContextWindow
 from unizero_mt.precision import autocast, uses_bf16
+from unizero_mt.profiling import StageTimer, TimedSession, stage
 from unizero_mt.search.mcts import SearchOutput, run_search
 from unizero_mt.tasks.atari import EnvStep
 from unizero_mt.tasks.factory import make_envs
@@ -41,6 +42,7 @@ class Actor:
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device)
         self.obs = np.concatenate([env.reset() for env in self.envs])  # [S, 3, 64, 64]
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
+        self.timer: StageTimer | None = None  # benchmarks install one to split a step's time
 
     def reset(self) -> None:
         """Start fresh episodes everywhere (envs are seeded once, at construction)."""
@@ -51,22 +53,32 @@ class Actor:
     def search(self, generator: torch.Generator) -> tuple[SearchOutput, torch.Tensor]:
         """Root step + MCTS for every slot; returns the search output and the root latents [S, D]."""
         self.model.eval()
-        frames = torch.from_numpy(self.obs).to(self.device, non_blocking=True)
+        t = self.timer
+        with stage(t, "host_to_device"):
+            frames = torch.from_numpy(self.obs).to(self.device, non_blocking=True)
         with autocast(self.device, self.bf16):
-            session, root, latents = self.model.start_search(
-                frames, self.task_ids, self.context.gather(self.slots), self.cfg.search.num_simulations + 1)
-            out = run_search(session, root, self.legal, self.cfg.search, add_noise=self.training,
-                             greedy=not self.training, generator=generator)
+            with stage(t, "root_step"):
+                session, root, latents = self.model.start_search(
+                    frames, self.task_ids, self.context.gather(self.slots), self.cfg.search.num_simulations + 1)
+            with stage(t, "search"):
+                out = run_search(session if t is None else TimedSession(session, t), root, self.legal,
+                                 self.cfg.search, add_noise=self.training, greedy=not self.training,
+                                 generator=generator)
         return out, latents
 
     def step(self, out: SearchOutput, latents: torch.Tensor) -> list[EnvStep]:
-        actions = out.action.cpu().numpy()
-        steps = [env.step(actions[k * self.num_envs:(k + 1) * self.num_envs]) for k, env in enumerate(self.envs)]
-        self.context.push(self.slots, latents, out.action)
-        ended = np.concatenate([s.episode_end for s in steps])
-        if ended.any():
-            self.context.reset(torch.from_numpy(ended).to(self.device))
-        self.obs = np.concatenate([s.obs for s in steps])
+        t = self.timer
+        with stage(t, "device_to_host"):
+            actions = out.action.cpu().numpy()
+        with stage(t, "env_step"):
+            steps = [env.step(actions[k * self.num_envs:(k + 1) * self.num_envs])
+                     for k, env in enumerate(self.envs)]
+            self.obs = np.concatenate([s.obs for s in steps])
+        with stage(t, "context"):
+            self.context.push(self.slots, latents, out.action)
+            ended = np.concatenate([s.episode_end for s in steps])
+            if ended.any():
+                self.context.reset(torch.from_numpy(ended).to(self.device))
         return steps
 
     def close(self) -> None:

@@ -8,6 +8,8 @@ from typing import Iterator
 
 import torch
 
+from unizero_mt.search.interface import NodeEval, SearchSession
+
 
 class StageTimer:
     """Accumulates wall time per named stage, synchronizing the device around each stage."""
@@ -38,3 +40,17 @@ class StageTimer:
 def stage(timer: StageTimer | None, name: str):
     """``with stage(timer, "name"):`` times the block when a timer is installed."""
     return nullcontext() if timer is None else timer(name)
+
+
+class TimedSession:
+    """A search session whose ``expand`` calls (the model's share of a search) are timed as ``name``."""
+
+    def __init__(self, inner: SearchSession, timer: StageTimer, name: str = "search_model"):
+        self.inner = inner
+        self.max_depth = inner.max_depth
+        self.timer = timer
+        self.name = name
+
+    def expand(self, parent: torch.Tensor, action: torch.Tensor, node: torch.Tensor) -> NodeEval:
+        with self.timer(self.name):
+            return self.inner.expand(parent, action, node)

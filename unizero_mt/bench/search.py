@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from unizero_mt.config import ModelConfig, SearchConfig
+from unizero_mt.profiling import StageTimer, TimedSession
 from unizero_mt.search.interface import NodeEval, SearchSession
 from unizero_mt.search.mcts import run_search
 
@@ -38,24 +39,6 @@ class TableSession:
         self.calls += 1
         k = self.calls
         return NodeEval(self.reward[k], self.logits[k], self.value[k])
-
-
-class TimedSession:
-    """Wraps a session and accumulates the wall time of its ``expand`` calls."""
-
-    def __init__(self, inner: SearchSession, device: torch.device):
-        self.inner = inner
-        self.max_depth = inner.max_depth
-        self.device = device
-        self.seconds = 0.0
-
-    def expand(self, parent: Tensor, action: Tensor, node: Tensor) -> NodeEval:
-        _sync(self.device)
-        start = time.perf_counter()
-        out = self.inner.expand(parent, action, node)
-        _sync(self.device)
-        self.seconds += time.perf_counter() - start
-        return out
 
 
 def _sync(device: torch.device) -> None:
@@ -110,13 +93,14 @@ def full_search(model_cfg: ModelConfig, roots: int, actions: int, num_tasks: int
             session, root, _ = model.start_search(frames, task_ids, context, cfg.num_simulations + 1)
             _sync(device)
             root_s = time.perf_counter() - start
-            timed = TimedSession(session, device)
+            timer = StageTimer(device)
+            timed = TimedSession(session, timer)
             _search(timed, root, legal, cfg, i)
             _sync(device)
             total = time.perf_counter() - start
         if i and total < best.get("search_s", float("inf")):
-            best = {"search_s": total, "root_step_s": root_s, "expand_s": timed.seconds,
-                    "tree_s": total - root_s - timed.seconds, "max_depth": session.max_depth}
+            best = {"search_s": total, "root_step_s": root_s, "expand_s": timer.totals["search_model"],
+                    "tree_s": total - root_s - timer.totals["search_model"], "max_depth": session.max_depth}
     return best
 
 

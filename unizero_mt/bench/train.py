@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from unizero_mt.bench.common import add_common_args, peak_memory_mb, report, reset_peak_memory, setup
+from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.hydra_app import compose
 from unizero_mt.learn.learner import Learner
@@ -35,6 +36,36 @@ def filled_replays(num_tasks: int, num_actions: int, rows: int, seed: int) -> li
     return replays
 
 
+def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) -> dict[str, float]:
+    """Updates/s on a balanced minibatch and the per-stage seconds of one update."""
+    legal = legal_actions(cfg, device)
+    model = build_model(cfg, legal)
+    learner = Learner(model, cfg, legal)
+    window = cfg.train.horizon + cfg.train.td_steps
+    replays = filled_replays(len(cfg.tasks.games), legal.shape[1], 200, cfg.train.seed)
+    rng = np.random.default_rng(0)
+    generator = torch.Generator(device=device).manual_seed(0)
+    batch = cfg.train.task_batch_size * len(replays)
+    print(f"train: {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
+          f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}, "
+          f"bf16={learner.bf16}", flush=True)
+    for _ in range(warmup):
+        learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
+    timer = StageTimer(device)
+    learner.timer = timer
+    reset_peak_memory(device)
+    start = time.perf_counter()
+    for _ in range(updates):
+        with timer("sample"):
+            windows = sample_balanced(replays, cfg.train.task_batch_size, window, rng)
+        learner.update(windows, rng, generator)
+    elapsed = time.perf_counter() - start
+    numbers = {"updates_per_s": updates / elapsed, "samples_per_s": updates * batch / elapsed,
+               "seconds_per_update": elapsed / updates, "peak_memory_mb": peak_memory_mb(device)}
+    numbers.update({f"split_{k}_s": v / updates for k, v in timer.totals.items()})
+    return numbers
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
@@ -45,31 +76,8 @@ def main() -> None:
     device = setup(args)
     overrides = args.overrides or REFERENCE
     cfg = compose([*overrides, f"train.device={device}"])
-    legal = legal_actions(cfg, device)
-    model = build_model(cfg, legal)
-    learner = Learner(model, cfg, legal)
-    window = cfg.train.horizon + cfg.train.td_steps
-    replays = filled_replays(len(cfg.tasks.games), legal.shape[1], 200, cfg.train.seed)
-    rng = np.random.default_rng(0)
-    generator = torch.Generator(device=device).manual_seed(0)
-    batch = cfg.train.task_batch_size * len(replays)
-    print(f"train bench: {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
-          f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}", flush=True)
-    for _ in range(args.warmup):
-        learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
-    timer = StageTimer(device)
-    learner.timer = timer
-    reset_peak_memory(device)
-    start = time.perf_counter()
-    for _ in range(args.updates):
-        with timer("sample"):
-            windows = sample_balanced(replays, cfg.train.task_batch_size, window, rng)
-        learner.update(windows, rng, generator)
-    elapsed = time.perf_counter() - start
-    numbers = {"updates_per_s": args.updates / elapsed, "samples_per_s": args.updates * batch / elapsed,
-               "seconds_per_update": elapsed / args.updates, "peak_memory_mb": peak_memory_mb(device)}
-    numbers.update({f"split_{k}_s": v / args.updates for k, v in timer.totals.items()})
-    report("train", {"overrides": overrides, "batch": batch}, numbers, args, device)
+    numbers = measure_train(cfg, device, args.updates, args.warmup)
+    report("train", {"overrides": overrides}, numbers, args, device)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,73 @@
+"""End-to-end collection throughput on real Atari envs, with the time split of an env step.
+
+    python -m unizero_mt.bench collect [--steps N] [--json OUT] [--baseline OLD] -- [hydra overrides]
+
+Default: the reference config (2 Atari tasks x 8 envs, 50 simulations, 768-wide 2-layer
+transformer, conv encoder with 64 channels). "search_tree" is the search minus its model calls.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from unizero_mt.bench.common import add_common_args, peak_memory_mb, report, reset_peak_memory, setup
+from unizero_mt.collect import Actor, collect_step
+from unizero_mt.config import Config
+from unizero_mt.data.replay import TaskReplay
+from unizero_mt.hydra_app import compose
+from unizero_mt.profiling import StageTimer
+from unizero_mt.run_setup import build_model, legal_actions
+
+REFERENCE = ["tasks=atari2", "model=single", "env.num_envs=8", "search.num_simulations=50"]
+
+
+def measure_collect(cfg: Config, device: torch.device, steps: int, warmup: int) -> dict[str, float]:
+    """Collection env-steps/s and the per-stage seconds of one batched step."""
+    legal = legal_actions(cfg, device)
+    model = build_model(cfg, legal).eval()
+    actor = Actor(model, cfg, legal, cfg.env.num_envs, training=True, seed=0)
+    replays = [TaskReplay(1000 * cfg.env.num_envs, cfg.env.num_envs, legal.shape[1], k)
+               for k in range(len(actor.games))]
+    generator = torch.Generator(device=device).manual_seed(0)
+    print(f"collect: {len(actor.games)} tasks x {cfg.env.num_envs} envs, {cfg.search.num_simulations} simulations, "
+          f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}, "
+          f"bf16={actor.bf16}", flush=True)
+    for _ in range(warmup):
+        collect_step(actor, replays, generator)
+    timer = StageTimer(device)
+    actor.timer = timer
+    reset_peak_memory(device)
+    start = time.perf_counter()
+    for _ in range(steps):
+        collect_step(actor, replays, generator)
+    elapsed = time.perf_counter() - start
+    actor.close()
+    split = {k: v / steps for k, v in timer.totals.items()}
+    split["search_tree"] = split.pop("search") - split["search_model"]
+    split["other"] = elapsed / steps - sum(split.values())
+    numbers = {"env_steps_per_s": steps * actor.num_slots / elapsed, "seconds_per_batched_step": elapsed / steps,
+               "peak_memory_mb": peak_memory_mb(device)}
+    numbers.update({f"split_{k}_s": v for k, v in split.items()})
+    numbers["tree_share_of_search"] = split["search_tree"] / (split["search_tree"] + split["search_model"]
+                                                              + split["root_step"])
+    return numbers
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_args(parser)
+    parser.add_argument("--steps", type=int, default=5, help="timed batched env steps (every env once)")
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("overrides", nargs="*", help="hydra overrides (after --); default: the reference config")
+    args = parser.parse_args()
+    device = setup(args)
+    overrides = args.overrides or REFERENCE
+    cfg = compose([*overrides, f"train.device={device}"])
+    numbers = measure_collect(cfg, device, args.steps, args.warmup)
+    report("collect", {"overrides": overrides}, numbers, args, device)
+
+
+if __name__ == "__main__":
+    main()
