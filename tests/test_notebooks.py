@@ -7,9 +7,9 @@ import nbformat
 import numpy as np
 import pytest
 from nbclient import NotebookClient
+from test_analysis import GAMES8, write_sweep
 
 from analysis import tsne
-from test_analysis import GAMES8, write_sweep
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 

@@ -24,17 +24,23 @@ from unizero_mt import checkpoint
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
-from unizero_mt.distributed import (GradientAverager, all_true, barrier, gather_objects, init_from_env, rank_device,
-                                    split_tasks)
+from unizero_mt.distributed import (
+    GradientAverager,
+    all_true,
+    barrier,
+    gather_objects,
+    init_from_env,
+    rank_device,
+    split_tasks,
+)
 from unizero_mt.evaluate import evaluate
 from unizero_mt.hydra_app import CONFIG_DIR, to_typed
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.learn.losses import LOSS_TERMS
-from unizero_mt.model.heads import TaskLinear
 from unizero_mt.metrics import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, Wandb, write_json_atomic
+from unizero_mt.model.heads import TaskLinear
 from unizero_mt.run_setup import build_model, code_version, legal_actions, resolve_device
 from unizero_mt.tasks.registry import human_normalized_score
-
 
 _save_hook: list = []  # the running train()'s checkpoint function, for preemption handlers
 
@@ -49,6 +55,10 @@ def checkpoint_now() -> bool:
         return False
     _save_hook[-1]()
     return True
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
 
 
 def _now() -> str:
@@ -212,8 +222,8 @@ def train(cfg: Config, run_dir: Path) -> dict:
             eval_log.append(rows)
             wandb.log({"eval/normalized_mean": mean, "eval/normalized_median": median,
                        **{f"eval/return/{r['task']}": r["return_mean"] for r in rows}}, step=env_steps)
-        log(f"[eval] env_steps={env_steps}/task updates={learner.updates} normalized mean={mean} "
-            f"median={median} | " + " ".join(f"{r['task']}={r['return_mean']:.1f}" for r in rows), flush=True)
+        log(f"[eval] env_steps={env_steps}/task updates={learner.updates} normalized mean={_fmt(mean)} "
+            f"median={_fmt(median)} | " + " ".join(f"{r['task']}={r['return_mean']:.1f}" for r in rows), flush=True)
         return {"normalized_mean": mean, "normalized_median": median,
                 "returns": {r["task"]: r["return_mean"] for r in rows}}
 
@@ -242,7 +252,7 @@ def train(cfg: Config, run_dir: Path) -> dict:
             recent = " ".join(f"{g}={np.mean(r):.1f}" if r else f"{g}=-" for g, r in zip(games, recent_returns))
             log(f"[train] env_steps {env_steps}/{tc.env_steps} per task | {rate:.1f} env-steps/s | "
                 f"updates {learner.updates} (skipped {learner.skipped}) | last normalized mean "
-                f"{last_norm_mean if last_norm_mean is None else round(last_norm_mean, 3)} | train returns {recent}",
+                f"{_fmt(last_norm_mean)} | train returns {recent}",
                 flush=True)
             last_print = now
         if env_steps >= next_eval or env_steps >= tc.env_steps:

@@ -11,15 +11,15 @@ env:
 search:
   num_simulations: 4
 train:
-  env_steps: 300
+  env_steps: 1000
   task_batch_size: 4
   buffer_capacity: 2000
   warmup_env_steps: 60
   collect_steps_per_iter: 20
-  checkpoint_interval: 150
+  checkpoint_interval: 500
   replay_ratio: 0.05
   device: cpu
 eval:
-  interval: 300
+  interval: 500
   episodes: 2
-  max_episode_steps: 100
+  max_episode_steps: 200

@@ -7,16 +7,14 @@ transformer, conv encoder with 64 channels). "search_tree" is the search minus i
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import torch
 
-from unizero_mt.bench.common import add_common_args, peak_memory_mb, report, reset_peak_memory, setup
+from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
-from unizero_mt.hydra_app import compose
 from unizero_mt.profiling import StageTimer
 from unizero_mt.run_setup import build_model, legal_actions
 
@@ -56,17 +54,7 @@ def measure_collect(cfg: Config, device: torch.device, steps: int, warmup: int) 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_common_args(parser)
-    parser.add_argument("--steps", type=int, default=5, help="timed batched env steps (every env once)")
-    parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("overrides", nargs="*", help="hydra overrides (after --); default: the reference config")
-    args = parser.parse_args()
-    device = setup(args)
-    overrides = args.overrides or REFERENCE
-    cfg = compose([*overrides, f"train.device={device}"])
-    numbers = measure_collect(cfg, device, args.steps, args.warmup)
-    report("collect", {"overrides": overrides}, numbers, args, device)
+    bench_main("collect", __doc__, REFERENCE, measure_collect, "steps", 5)
 
 
 if __name__ == "__main__":

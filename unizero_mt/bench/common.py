@@ -6,7 +6,7 @@ import json
 import os
 import platform
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 
@@ -25,9 +25,25 @@ def setup(args: argparse.Namespace) -> torch.device:
     return torch.device(args.device)
 
 
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def device_facts(device: torch.device) -> dict[str, Any]:
     facts = {"device": str(device), "torch": torch.__version__, "threads": torch.get_num_threads(),
-             "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()}
+             "cpu": cpu_name(), "cores": os.cpu_count()}
     if device.type == "cuda":
         facts["gpu"] = torch.cuda.get_device_name(device)
     return facts
@@ -35,6 +51,7 @@ def device_facts(device: torch.device) -> dict[str, Any]:
 
 def reset_peak_memory(device: torch.device) -> None:
     if device.type == "cuda":
+        torch.cuda.empty_cache()
         torch.cuda.reset_peak_memory_stats(device)
 
 
@@ -66,3 +83,20 @@ def report(name: str, config: dict, numbers: dict[str, float], args: argparse.Na
         out = {"bench": name, **device_facts(device), "config": config, "numbers": numbers}
         Path(args.json).write_text(json.dumps(out, indent=2, default=str))
         print(f"wrote {args.json}")
+
+
+def bench_main(name: str, doc: str, reference: list[str], measure: Callable[..., dict[str, float]],
+               count_flag: str, count_default: int) -> None:
+    """The command line shared by the config-driven benches: options, Hydra overrides, report."""
+    from unizero_mt.hydra_app import compose
+
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_args(parser)
+    parser.add_argument(f"--{count_flag}", type=int, default=count_default, dest="count")
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("overrides", nargs="*", help="hydra overrides (after --); default: the reference config")
+    args = parser.parse_args()
+    device = setup(args)
+    overrides = args.overrides or reference
+    cfg = compose([*overrides, f"train.device={device}"])
+    report(name, {"overrides": overrides}, measure(cfg, device, args.count, args.warmup), args, device)

@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import random
-import resource
 import sys
 import time
 from contextlib import nullcontext
@@ -21,6 +19,7 @@ from typing import Any, Callable
 
 import torch
 
+from unizero_mt.bench.common import cpu_name, peak_memory_mb, reset_peak_memory, sync
 from unizero_mt.config import ModelConfig
 from unizero_mt.model import Context, WorldModel
 
@@ -28,43 +27,15 @@ NUM_ACTIONS = 18
 PARAM_LAYERS = (2, 4, 8, 12)
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def _peak_memory_mb(device: torch.device) -> float:
-    if device.type == "cuda":
-        return torch.cuda.max_memory_allocated(device) / 2**20
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-
-
-def _reset_peak(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.empty_cache()
-        torch.cuda.reset_peak_memory_stats(device)
-
-
 def _timed(fn: Callable[[], Any], device: torch.device, warmup: int, iters: int) -> float:
     """Mean seconds per call after ``warmup`` untimed calls."""
     for _ in range(warmup):
         fn()
-    _sync(device)
+    sync(device)
     t0 = time.perf_counter()
     for _ in range(iters):
         fn()
-    _sync(device)
+    sync(device)
     return (time.perf_counter() - t0) / iters
 
 
@@ -84,10 +55,10 @@ def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.devic
                     + out.reward_logits.logsumexp(-1).mean() + out.next_latents.square().mean())
         loss.backward()
 
-    _reset_peak(device)
+    reset_peak_memory(device)
     sec = _timed(step, device, args.warmup, args.iters)
     return {"batch": batch, "horizon": args.horizon, "sec_per_step": sec, "samples_per_s": batch / sec,
-            "peak_memory_mb": _peak_memory_mb(device)}
+            "peak_memory_mb": peak_memory_mb(device)}
 
 
 def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any) -> dict[str, float]:
@@ -112,24 +83,24 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
 
     def search() -> tuple[float, float]:
         with torch.no_grad(), amp():
-            _sync(device)
+            sync(device)
             t0 = time.perf_counter()
             session, _, _ = model.start_search(frames, tasks, context, num_nodes=args.sims + 1)
-            _sync(device)
+            sync(device)
             t1 = time.perf_counter()
             for parent, action, node in tree:
                 session.expand(parent, action, node)
-            _sync(device)
+            sync(device)
             return t1 - t0, (time.perf_counter() - t1) / len(tree)
 
-    _reset_peak(device)
+    reset_peak_memory(device)
     for _ in range(args.warmup):
         search()
     runs = [search() for _ in range(args.iters)]
     return {"roots": roots, "context": capacity, "sims": args.sims,
             "root_step_ms": 1e3 * sum(r[0] for r in runs) / len(runs),
             "expand_ms": 1e3 * sum(r[1] for r in runs) / len(runs),
-            "peak_memory_mb": _peak_memory_mb(device)}
+            "peak_memory_mb": peak_memory_mb(device)}
 
 
 def parameter_counts(cfg: ModelConfig, tasks: int, horizon: int) -> dict[int, dict[str, int]]:
@@ -175,7 +146,7 @@ def main() -> None:
     def amp() -> Any:
         return torch.autocast(device.type, dtype=torch.bfloat16) if use_bf16 else nullcontext()
 
-    name = torch.cuda.get_device_name(device) if gpu else f"cpu ({_cpu_name()})"
+    name = torch.cuda.get_device_name(device) if gpu else f"cpu ({cpu_name()})"
     info = {"device": name,
             "torch": torch.__version__, "threads": torch.get_num_threads(), "amp": "bf16" if use_bf16 else "fp32",
             "config": {**asdict(cfg), "latent_norm": cfg.latent_norm.value, "heads": cfg.heads.value},

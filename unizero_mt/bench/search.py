@@ -14,6 +14,7 @@ import time
 import torch
 from torch import Tensor
 
+from unizero_mt.bench.common import sync
 from unizero_mt.config import ModelConfig, SearchConfig
 from unizero_mt.profiling import StageTimer, TimedSession
 from unizero_mt.search.interface import NodeEval, SearchSession
@@ -41,11 +42,6 @@ class TableSession:
         return NodeEval(self.reward[k], self.logits[k], self.value[k])
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def _search(session: SearchSession, root: NodeEval, legal: Tensor, cfg: SearchConfig, seed: int) -> None:
     run_search(session, root, legal, cfg, add_noise=True, greedy=False,
                generator=torch.Generator().manual_seed(seed))
@@ -59,10 +55,10 @@ def tree_overhead(roots: int, actions: int, cfg: SearchConfig, max_depth: int, r
     best = float("inf")
     for i in range(repeats + 1):  # the first run warms up
         root = session.root()
-        _sync(device)
+        sync(device)
         start = time.perf_counter()
         _search(session, root, legal, cfg, i)
-        _sync(device)
+        sync(device)
         if i:
             best = min(best, time.perf_counter() - start)
     per_sim = best / cfg.num_simulations
@@ -88,15 +84,15 @@ def full_search(model_cfg: ModelConfig, roots: int, actions: int, num_tasks: int
     best: dict[str, float] = {}
     for i in range(repeats + 1):
         with torch.no_grad():
-            _sync(device)
+            sync(device)
             start = time.perf_counter()
             session, root, _ = model.start_search(frames, task_ids, context, cfg.num_simulations + 1)
-            _sync(device)
+            sync(device)
             root_s = time.perf_counter() - start
             timer = StageTimer(device)
             timed = TimedSession(session, timer)
             _search(timed, root, legal, cfg, i)
-            _sync(device)
+            sync(device)
             total = time.perf_counter() - start
         if i and total < best.get("search_s", float("inf")):
             best = {"search_s": total, "root_step_s": root_s, "expand_s": timer.totals["search_model"],

@@ -7,16 +7,14 @@ transformer, conv encoder with 64 channels); replay filled with random frames.
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 import torch
 
-from unizero_mt.bench.common import add_common_args, peak_memory_mb, report, reset_peak_memory, setup
+from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
-from unizero_mt.hydra_app import compose
 from unizero_mt.learn.learner import Learner
 from unizero_mt.profiling import StageTimer
 from unizero_mt.run_setup import build_model, legal_actions
@@ -67,17 +65,7 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_common_args(parser)
-    parser.add_argument("--updates", type=int, default=3)
-    parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("overrides", nargs="*", help="hydra overrides (after --); default: the reference config")
-    args = parser.parse_args()
-    device = setup(args)
-    overrides = args.overrides or REFERENCE
-    cfg = compose([*overrides, f"train.device={device}"])
-    numbers = measure_train(cfg, device, args.updates, args.warmup)
-    report("train", {"overrides": overrides}, numbers, args, device)
+    bench_main("train", __doc__, REFERENCE, measure_train, "updates", 3)
 
 
 if __name__ == "__main__":
