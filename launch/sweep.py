@@ -36,7 +36,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     p.add_argument("--sweep-dir", type=Path, required=True, help="folder for manifest.json and runs/")
     p.add_argument("--max-parallel", type=int, help="jobs running at once (slurm default: all; "
                    "local default: max(1, cores // 2))")
-    p.add_argument("--max-requeues", type=int, default=3, help="requeues per job after preemption/timeout (%(default)s)")
+    p.add_argument("--max-requeues", type=int, default=3,
+                   help="requeues per job after preemption/timeout (%(default)s)")
     p.add_argument("--dry-run", action="store_true", help="write the manifest (and the sbatch script) only")
     p.add_argument("--rerun-done", action="store_true", help="also resubmit runs whose run.json says done")
     p.add_argument("--force", action="store_true", help="resubmit runs whose launch.json says running/requeued")

@@ -88,10 +88,16 @@ def test_loss_equals_hand_computation():
     per_task = []
     for t in range(2):
         cells = [(i, j) for i in range(4) for j in range(3) if x.task_ids[i] == t and x.step_mask[i, j]]
-        latent = sum(((x.next_latents[i, j] - x.target_latents[i, j]) ** 2).mean() for i, j in cells) / len(cells)
-        reward = sum(-(x.reward_target[i, j] * F.log_softmax(x.reward_logits[i, j], -1)).sum() for i, j in cells) / len(cells)
-        policy = sum(-(x.policy_target[i, j] * F.log_softmax(x.policy_logits[i, j], -1)).sum() for i, j in cells) / len(cells)
-        value = sum(-(x.value_target[i, j] * F.log_softmax(x.value_logits[i, j], -1)).sum() for i, j in cells) / len(cells)
+        def mean(f):
+            return sum(f(i, j) for i, j in cells) / len(cells)
+
+        def ce(target, logits):
+            return mean(lambda i, j: -(target[i, j] * F.log_softmax(logits[i, j], -1)).sum())
+
+        latent = mean(lambda i, j: ((x.next_latents[i, j] - x.target_latents[i, j]) ** 2).mean())
+        reward = ce(x.reward_target, x.reward_logits)
+        policy = ce(x.policy_target, x.policy_logits)
+        value = ce(x.value_target, x.value_logits)
         p = [torch.softmax(x.policy_logits[i, j], -1) for i, j in cells]
         entropy = sum(-(q * q.log()).sum() for q in p) / len(cells)
         per_task.append(10 * latent + reward + policy + 0.5 * value - 1e-4 * entropy)
@@ -107,8 +113,9 @@ def test_multitask_loss_is_mean_of_single_task_losses():
     singles = []
     for t in range(3):
         sel = x.task_ids == t
-        sub = LossInputs(**{f: (getattr(x, f)[sel] if f != "task_ids" else torch.zeros(int(sel.sum()), dtype=torch.long))
-                            for f in x.__dataclass_fields__})
+        fields = {f: getattr(x, f)[sel] for f in x.__dataclass_fields__}
+        fields["task_ids"] = torch.zeros(int(sel.sum()), dtype=torch.long)
+        sub = LossInputs(**fields)
         singles.append(unizero_loss(sub, LossCoefficients(), 1)[0].item())
     assert total.item() == pytest.approx(sum(singles) / 3, rel=1e-5)
     assert terms["total"].tolist() == pytest.approx(singles, rel=1e-5)

@@ -62,3 +62,10 @@ def test_sigkill_mid_run_resumes_from_last_checkpoint(tmp_path):
     assert f"[resume] step_{saved:09d}" in resumed.stdout
     info = json.loads((run / "run.json").read_text())
     assert info["status"] == "done" and info["env_steps"]["Pong"] == max(64, saved)
+
+
+def test_wandb_offline_logs_without_network(tmp_path):
+    run = tmp_path / "run"
+    out = train(run, "train.env_steps=24", "eval.interval=24", "logging.wandb=offline")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert list((run / "wandb").glob("offline-run-*")), "wandb wrote no offline run"

@@ -228,49 +228,55 @@ def train(cfg: Config, run_dir: Path) -> dict:
                 "returns": {r["task"]: r["return_mean"] for r in rows}}
 
     window = tc.horizon + tc.td_steps
-    while env_steps < tc.env_steps:
-        e = cfg.env.num_envs
-        for _ in range(min(tc.collect_steps_per_iter, -(-(tc.env_steps - env_steps) // e))):
-            stats = collect_step(actor, replays, search_rng)
-            env_steps += e
-            for k, returns in enumerate(stats.episode_returns):
-                recent_returns[k] = (recent_returns[k] + returns)[-10:]
-        owed = updates_due(env_steps, tc.warmup_env_steps, tc.replay_ratio, learner.updates)
-        if owed and all_true(all(r.num_windows(window).sum() > 0 for r in replays), ctx, device):
-            results = [learner.update(sample_balanced(replays, tc.task_batch_size, window, rng), rng, search_rng)
-                       for _ in range(owed)]
-            actor.context.clear()  # the weights changed: cached latents are stale
-            rows = [row for part in gather_objects(_train_rows(learner.updates, env_steps, games, results,
-                                                               learner.skipped), ctx) for row in part]
-            if ctx.is_main and rows:
-                train_log.append(rows)
-                wandb.log({f"train/{k}": rows[-1][k] for k in ("loss_total", "loss_latent", "loss_value")},
-                          step=env_steps)
-        now = time.time()
-        if now - last_print >= cfg.logging.progress_interval_s or env_steps >= tc.env_steps:
-            rate = (env_steps - steps_at_start) * len(all_games) / max(now - start, 1e-9)
-            recent = " ".join(f"{g}={np.mean(r):.1f}" if r else f"{g}=-" for g, r in zip(games, recent_returns))
-            log(f"[train] env_steps {env_steps}/{tc.env_steps} per task | {rate:.1f} env-steps/s | "
-                f"updates {learner.updates} (skipped {learner.skipped}) | last normalized mean "
-                f"{_fmt(last_norm_mean)} | train returns {recent}",
-                flush=True)
-            last_print = now
-        if env_steps >= next_eval or env_steps >= tc.env_steps:
-            summary = run_eval()
-            next_eval += cfg.eval.interval
-        if env_steps >= next_ckpt or env_steps >= tc.env_steps:
-            save_checkpoint()
-            next_ckpt += tc.checkpoint_interval
-        if ctx.is_main:
-            record.update(env_steps={g: env_steps for g in all_games}, updates=learner.updates,
-                          wall_time_s=round(wall_before + time.time() - start, 1),
-                          last_normalized_mean=last_norm_mean)
+    try:
+        while env_steps < tc.env_steps:
+            e = cfg.env.num_envs
+            for _ in range(min(tc.collect_steps_per_iter, -(-(tc.env_steps - env_steps) // e))):
+                stats = collect_step(actor, replays, search_rng)
+                env_steps += e
+                for k, returns in enumerate(stats.episode_returns):
+                    recent_returns[k] = (recent_returns[k] + returns)[-10:]
+            owed = updates_due(env_steps, tc.warmup_env_steps, tc.replay_ratio, learner.updates)
+            if owed and all_true(all(r.num_windows(window).sum() > 0 for r in replays), ctx, device):
+                results = [learner.update(sample_balanced(replays, tc.task_batch_size, window, rng), rng, search_rng)
+                           for _ in range(owed)]
+                actor.context.clear()  # the weights changed: cached latents are stale
+                rows = [row for part in gather_objects(_train_rows(learner.updates, env_steps, games, results,
+                                                                   learner.skipped), ctx) for row in part]
+                if ctx.is_main and rows:
+                    train_log.append(rows)
+                    wandb.log({f"train/{k}": rows[-1][k] for k in ("loss_total", "loss_latent", "loss_value")},
+                              step=env_steps)
+            now = time.time()
+            if now - last_print >= cfg.logging.progress_interval_s or env_steps >= tc.env_steps:
+                rate = (env_steps - steps_at_start) * len(all_games) / max(now - start, 1e-9)
+                recent = " ".join(f"{g}={np.mean(r):.1f}" if r else f"{g}=-" for g, r in zip(games, recent_returns))
+                log(f"[train] env_steps {env_steps}/{tc.env_steps} per task | {rate:.1f} env-steps/s | "
+                    f"updates {learner.updates} (skipped {learner.skipped}) | last normalized mean "
+                    f"{_fmt(last_norm_mean)} | train returns {recent}",
+                    flush=True)
+                last_print = now
+                if ctx.is_main:
+                    record.update(env_steps={g: env_steps for g in all_games}, updates=learner.updates,
+                                  wall_time_s=round(wall_before + now - start, 1), last_normalized_mean=last_norm_mean)
+            if env_steps >= next_eval or env_steps >= tc.env_steps:
+                summary = run_eval()
+                next_eval += cfg.eval.interval
+            if env_steps >= next_ckpt or env_steps >= tc.env_steps:
+                save_checkpoint()
+                next_ckpt += tc.checkpoint_interval
 
-    if not summary:
-        summary = run_eval()
-    _save_hook.remove(save_checkpoint)
+        if not summary:
+            summary = run_eval()
+    except Exception:
+        if ctx.is_main:
+            record.update(status="failed")
+        raise
+    finally:
+        _save_hook.remove(save_checkpoint)
     if ctx.is_main:
-        record.update(status="done", wall_time_s=round(wall_before + time.time() - start, 1))
+        record.update(status="done", env_steps={g: env_steps for g in all_games}, updates=learner.updates,
+                      wall_time_s=round(wall_before + time.time() - start, 1), last_normalized_mean=last_norm_mean)
         wandb.finish()
     actor.close()
     if eval_actor is not None:

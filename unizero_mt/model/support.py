@@ -43,7 +43,7 @@ class Support:
     def two_hot(self, x: Tensor) -> Tensor:
         """Raw scalars [...] -> two-hot probabilities [..., bins] of h(x), clipped to the support."""
         y = self.transform(x).clamp(-self.half, self.half)
-        low = y.floor()
+        low = torch.nan_to_num(y, nan=0.0).floor()  # a NaN input yields NaN weights, not a bad index
         p_high = (y - low).unsqueeze(-1)  # [..., 1]
         i_low = (low.long() + self.half).unsqueeze(-1)  # [..., 1]
         i_high = (i_low + 1).clamp(max=self.bins - 1)
