@@ -20,6 +20,7 @@ from matplotlib.ticker import EngFormatter
 from analysis.plotting import group_colors, group_label, save_figure, score_label
 from analysis.runs import load_runs
 from analysis.scores import METRICS, bootstrap_ci, default_score
+from unizero_mt.tasks.registry import GAMES
 
 KEYS = ["run", "nlayer", "params", "seed", "suite", "task"]
 METRIC_TITLES = {"mean": "Mean", "median": "Median", "iqm": "IQM"}
@@ -115,6 +116,8 @@ def plot_per_game(curves: pd.DataFrame, group: str = "nlayer", score: str = "nor
     colors = group_colors(sorted(curves[group].unique()))
     for ax, game in zip(axes.flat, games):
         _draw(ax, curves[curves["task"] == game], group, colors)
+        if score == "return" and game in GAMES:
+            ax.axhline(GAMES[game].random_score, color="gray", linestyle="--", linewidth=1, label="random policy")
         ax.set_title(game, fontsize=10)
     for ax in axes.flat[len(games):]:
         fig.delaxes(ax)

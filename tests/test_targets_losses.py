@@ -5,10 +5,12 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from unizero_mt.config import TrainConfig
 from unizero_mt.learn.losses import LossCoefficients, LossInputs, unizero_loss
 from unizero_mt.learn.targets import n_step_value_targets
 
 G = 0.9
+PAPER = LossCoefficients.from_config(TrainConfig())  # 10, 1, 1, 0.5, 1e-4
 
 
 def rows(values, dtype=torch.float32):
@@ -83,7 +85,7 @@ def _inputs(num_tasks=2, b_per_task=2, h=3, a=4, k=5, d=6, seed=0):
 
 def test_loss_equals_hand_computation():
     x = _inputs()
-    coef = LossCoefficients()
+    coef = PAPER
     total, terms = unizero_loss(x, coef, 2)
     per_task = []
     for t in range(2):
@@ -109,14 +111,14 @@ def test_loss_equals_hand_computation():
 
 def test_multitask_loss_is_mean_of_single_task_losses():
     x = _inputs(num_tasks=3, b_per_task=2, seed=3)
-    total, terms = unizero_loss(x, LossCoefficients(), 3)
+    total, terms = unizero_loss(x, PAPER, 3)
     singles = []
     for t in range(3):
         sel = x.task_ids == t
         fields = {f: getattr(x, f)[sel] for f in x.__dataclass_fields__}
         fields["task_ids"] = torch.zeros(int(sel.sum()), dtype=torch.long)
         sub = LossInputs(**fields)
-        singles.append(unizero_loss(sub, LossCoefficients(), 1)[0].item())
+        singles.append(unizero_loss(sub, PAPER, 1)[0].item())
     assert total.item() == pytest.approx(sum(singles) / 3, rel=1e-5)
     assert terms["total"].tolist() == pytest.approx(singles, rel=1e-5)
 
@@ -125,5 +127,5 @@ def test_illegal_actions_get_no_probability_in_entropy():
     x = _inputs()
     x.legal[:, 3] = False
     x.policy_target[..., 3] = 0
-    _, terms = unizero_loss(x, LossCoefficients(), 2)
+    _, terms = unizero_loss(x, PAPER, 2)
     assert torch.all(terms["entropy"] <= math.log(3) + 1e-5)

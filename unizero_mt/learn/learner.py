@@ -63,8 +63,7 @@ class Learner:
         self.target = model if self.target_mode is TargetUpdate.none else copy.deepcopy(model)
         self.target.requires_grad_(self.target_mode is TargetUpdate.none)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
-        self.coef = LossCoefficients(cfg.train.latent_coef, cfg.train.reward_coef, cfg.train.policy_coef,
-                                     cfg.train.value_coef, cfg.train.entropy_coef)
+        self.coef = LossCoefficients.from_config(cfg.train)
         self.updates = 0
         self.skipped = 0
         self.bf16 = uses_bf16(self.device, cfg.train.precision)

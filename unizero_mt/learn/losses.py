@@ -6,16 +6,24 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from unizero_mt.config import TrainConfig
+
 LOSS_TERMS = ("latent", "reward", "policy", "value", "entropy")
 
 
 @dataclass
 class LossCoefficients:
-    latent: float = 10.0
-    reward: float = 1.0
-    policy: float = 1.0
-    value: float = 0.5
-    entropy: float = 1e-4
+    """The weights of eq. 3; their paper values are ``TrainConfig``'s defaults."""
+
+    latent: float
+    reward: float
+    policy: float
+    value: float
+    entropy: float
+
+    @staticmethod
+    def from_config(tc: TrainConfig) -> "LossCoefficients":
+        return LossCoefficients(tc.latent_coef, tc.reward_coef, tc.policy_coef, tc.value_coef, tc.entropy_coef)
 
 
 @dataclass
