@@ -66,10 +66,12 @@ class Actor:
                                  generator=generator)
         return out, latents
 
-    def step(self, out: SearchOutput, latents: torch.Tensor) -> list[EnvStep]:
+    def step(self, out: SearchOutput, latents: torch.Tensor, actions: np.ndarray | None = None) -> list[EnvStep]:
+        """Step every env with the searched actions (``actions``: their host copy, if already made)."""
         t = self.timer
-        with stage(t, "device_to_host"):
-            actions = out.action.cpu().numpy()
+        if actions is None:
+            with stage(t, "device_to_host"):
+                actions = out.action.cpu().numpy()
         with stage(t, "env_step"):
             steps = [env.step(actions[k * self.num_envs:(k + 1) * self.num_envs])
                      for k, env in enumerate(self.envs)]
@@ -95,9 +97,10 @@ def collect_step(actor: Actor, replays: list[TaskReplay], generator: torch.Gener
     """One env step of every slot of every task, written to each task's replay."""
     frames = actor.obs
     out, latents = actor.search(generator)
-    targets = torch.cat([out.policy, out.root_value[:, None]], 1).float().cpu().numpy()  # one transfer
-    steps = actor.step(out, latents)
-    actions = out.action.cpu().numpy()
+    with stage(actor.timer, "device_to_host"):  # one transfer: policy, root value, action per slot
+        host = torch.cat([out.policy, out.root_value[:, None], out.action[:, None]], 1).float().cpu().numpy()
+    targets, actions = host[:, :-1], host[:, -1].astype(np.int64)
+    steps = actor.step(out, latents, actions)
     e = actor.num_envs
     returns = []
     for k, (replay, s) in enumerate(zip(replays, steps)):
