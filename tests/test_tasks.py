@@ -119,3 +119,19 @@ def test_paper_unizero_median_from_its_table():
     scores = np.array([human_normalized_score(g, s) for g, s in unizero.items()])
     assert np.median(scores) == pytest.approx(0.22, abs=0.005)
     assert scores.mean() == pytest.approx(0.39, abs=0.06)  # the paper rounds per-game scores
+
+
+def test_minatar_games_draw_64x64_frames_with_noop_starts():
+    from unizero_mt.tasks.minatar import MinAtarEnvs
+
+    for game in SUITES["minatar"]:
+        envs = MinAtarEnvs(game, 8, EnvConfig(), full_action_space=True, training=True, seed=0)
+        obs = envs.reset()
+        assert obs.shape == (8, 3, 64, 64) and obs.dtype == np.uint8 and envs.num_actions == 6
+        step = envs.step(np.zeros(8, dtype=np.int64))
+        assert step.obs.shape == (8, 3, 64, 64) and step.reward.shape == (8,)
+    envs = MinAtarEnvs("MinAtarSpaceInvaders", 8, EnvConfig(), full_action_space=True, training=False, seed=0)
+    frames = envs.reset()
+    assert len({f.tobytes() for f in frames}) > 1, "no-op starts must vary a deterministic game's episodes"
+    minimal = MinAtarEnvs("MinAtarBreakout", 1, EnvConfig(), full_action_space=False, training=True, seed=0)
+    assert minimal.num_actions == 3

@@ -2,7 +2,9 @@
 
 MinAtar states are (10, 10, C) boolean maps; each is drawn as a (3, 64, 64) uint8 RGB frame
 (one colour per channel, 6x upscaled, 2-pixel border) so the same encoder and the same code path
-serve both benchmarks. There are no lives, no frame skip and no reward clipping to apply.
+serve both benchmarks. There are no lives and no frame skip. As with Atari, each episode starts
+with up to ``noop_max`` no-ops: some MinAtar games (Space Invaders) are deterministic, and without
+them a greedy policy would play the same episode in every evaluation env.
 """
 from __future__ import annotations
 
@@ -40,6 +42,8 @@ class MinAtarEnvs:
         self._envs = [Environment(GAMES[game].ale_id, sticky_action_prob=0.0) for _ in range(num_envs)]
         for i, env in enumerate(self._envs):
             env.seed(seed + i)
+        self._noop_rng = np.random.default_rng(seed)
+        self.noop_max = cfg.noop_max
         self._actions = (np.arange(NUM_ACTIONS) if full_action_space
                          else np.asarray(self._envs[0].minimal_action_set()))
         self.num_actions = len(self._actions)
@@ -50,9 +54,16 @@ class MinAtarEnvs:
     def _frames(self) -> np.ndarray:
         return render(np.stack([env.state() for env in self._envs]))
 
+    def _start(self, env) -> None:
+        """Reset, then 0..noop_max no-ops (restarting if an episode ends during them)."""
+        env.reset()
+        for _ in range(int(self._noop_rng.integers(0, self.noop_max + 1))):
+            if env.act(0)[1]:
+                env.reset()
+
     def reset(self) -> np.ndarray:
         for env in self._envs:
-            env.reset()
+            self._start(env)
         self._returns[:] = 0
         self._lengths[:] = 0
         return self._frames()
@@ -71,7 +82,7 @@ class MinAtarEnvs:
         episode_return = np.where(episode_end, self._returns, np.nan)
         episode_length = np.where(episode_end, self._lengths, 0)
         for i in np.flatnonzero(episode_end):
-            self._envs[i].reset()
+            self._start(self._envs[i])
             self._returns[i] = 0
             self._lengths[i] = 0
         obs = self._frames() if episode_end.any() else final_obs
