@@ -134,6 +134,7 @@ class TrainConfig:
     checkpoint_interval: int = 20_000  # env steps per task
     device: str = "auto"
     precision: Precision = Precision.auto
+    cpu_threads: int = 0  # torch CPU threads; 0: half the cores (1 on 2 cores, where 2 threads stall)
     seed: int = 0
     resume: bool = True
 
@@ -206,7 +207,7 @@ def validate(cfg: Any) -> None:
     for key in sorted(_UNIT_INTERVAL):
         if not 0 <= _get(cfg, key) <= 1:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
-    for key in ("train.warmup_env_steps", "search.c1", "search.dirichlet_alpha", "train.weight_decay"):
+    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha", "train.weight_decay"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     m = cfg.model

@@ -9,6 +9,7 @@ and evaluate/checkpoint on schedule. Rerunning in the same run folder resumes.
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -129,6 +130,7 @@ def train(cfg: Config, run_dir: Path) -> dict:
     rank 0 writes the run folder.
     """
     tc = cfg.train
+    torch.set_num_threads(tc.cpu_threads or max(1, (os.cpu_count() or 2) // 2))
     ctx = init_from_env(resolve_device(tc.device))
     device = rank_device(resolve_device(tc.device), ctx)
     all_games = list(cfg.tasks.games)
