@@ -76,7 +76,8 @@ class RunRecord:
             "name": run_dir.name, "code_version": code_version(), "params": params, "nlayer": cfg.model.nlayer,
             "seed": cfg.train.seed, "suite": cfg.tasks.name, "games": list(cfg.tasks.games), "status": "running",
             "env_steps": {g: 0 for g in cfg.tasks.games}, "updates": 0, "wall_time_s": 0.0,
-            "last_normalized_mean": None, "started": previous.get("started", _now()), "updated": _now(),
+            "last_normalized_mean": previous.get("last_normalized_mean"), "started": previous.get("started", _now()),
+            "updated": _now(),
         }
 
     def _read(self) -> dict:
