@@ -207,7 +207,8 @@ def validate(cfg: Any) -> None:
     for key in sorted(_UNIT_INTERVAL):
         if not 0 <= _get(cfg, key) <= 1:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
-    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha", "train.weight_decay"):
+    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha",
+                "train.weight_decay"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     m = cfg.model
