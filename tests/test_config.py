@@ -53,6 +53,6 @@ def test_single_game_uses_minimal_actions():
 def test_bad_config_fails_fast_naming_the_key(override, key, tmp_path):
     out = run_train(override, tmp_path=tmp_path)
     assert out.returncode != 0
-    first_lines = "\n".join(out.stderr.strip().splitlines()[:3])
-    assert key in first_lines
-    assert "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("config error:"), out.stderr
+    assert key in lines[0]

@@ -32,3 +32,35 @@ def compose(overrides: list[str]) -> Config:
 
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         return to_typed(hydra_compose(config_name="config", overrides=list(overrides)))
+
+
+def user_error_line(err: Exception) -> str:
+    """One line naming the key (or the missing config option) of a Hydra/OmegaConf user error."""
+    from hydra.errors import MissingConfigException
+
+    cause = err.__cause__ or err
+    first = str(cause).strip().splitlines()[0]
+    if isinstance(err, MissingConfigException):
+        text = str(err).split("Config search path:")[0]
+        options = [line.strip() for line in text.splitlines() if line.startswith("\t")]
+        missing = first.removeprefix("In 'config': ")
+        return f"{missing}; available: {', '.join(options)}"
+    key = getattr(cause, "full_key", None)
+    return f"{key}: {first}" if key else first
+
+
+def preflight(argv: list[str]) -> None:
+    """Compose a single run's config before Hydra starts, so a user error is one line and exit 2.
+
+    Multirun, ``--cfg`` and other flags go straight to Hydra.
+    """
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    if any(arg.startswith("-") for arg in argv):
+        return
+    try:
+        compose(argv)
+    except (HydraException, OmegaConfBaseException) as err:
+        print(f"config error: {user_error_line(err)}", file=sys.stderr)
+        sys.exit(2)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import time
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -35,7 +36,7 @@ from unizero_mt.distributed import (
     split_tasks,
 )
 from unizero_mt.evaluate import evaluate
-from unizero_mt.hydra_app import CONFIG_DIR, to_typed
+from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.learn.losses import LOSS_TERMS
 from unizero_mt.metrics import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, Wandb, write_json_atomic
@@ -295,4 +296,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    preflight(sys.argv[1:])
     main()
