@@ -18,7 +18,7 @@ def test_split_tasks_is_a_partition():
 def test_two_gloo_ranks_keep_identical_weights_and_collect_only_their_tasks(tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517",
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
            "-m", "unizero_mt.train", "tasks=atari2", "+experiment=smoke", "train.env_steps=32",
            "train.warmup_env_steps=16", "train.collect_steps_per_iter=2", "train.checkpoint_interval=32",
            "eval.interval=32", "eval.episodes=1", "eval.max_episode_steps=5", "train.replay_ratio=0.25",
