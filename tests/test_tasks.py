@@ -59,21 +59,23 @@ def test_reward_clipping_and_unclipped_return(backend):
     assert terminals > ends, "life loss must be a training terminal in Breakout (5 lives)"
 
 
+def random_steps(envs: AtariEnvs, steps: int, seed: int):
+    """Reset, then yield ``steps`` EnvSteps under uniformly random actions."""
+    envs.reset()
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        yield envs.step(rng.integers(0, envs.num_actions, envs.num_envs))
+
+
 def test_life_loss_is_not_terminal_for_evaluation():
     envs = AtariEnvs("Breakout", 2, EnvConfig(), full_action_space=False, training=False, seed=3)
-    envs.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(2000):
-        step = envs.step(rng.integers(0, envs.num_actions, 2))
+    for step in random_steps(envs, 2000, seed=0):
         np.testing.assert_array_equal(step.terminal & ~step.episode_end, False)
 
 
 def test_final_obs_is_last_frame_of_ended_episode():
     envs = AtariEnvs("Breakout", 1, EnvConfig(), full_action_space=False, training=True, seed=1)
-    envs.reset()
-    rng = np.random.default_rng(1)
-    for _ in range(3000):
-        step = envs.step(rng.integers(0, envs.num_actions, 1))
+    for step in random_steps(envs, 3000, seed=1):
         if step.episode_end[0]:
             assert not np.array_equal(step.final_obs[0], step.obs[0])
             assert step.episode_length[0] > 0

@@ -61,11 +61,11 @@ def split_tasks(num_tasks: int, ctx: Dist) -> list[int]:
 class GradientAverager:
     """Sum gradients over ranks, then divide each parameter by the ranks that hold gradient for it."""
 
-    def __init__(self, model: nn.Module, per_task: dict[str, bool], owners: torch.Tensor, ctx: Dist):
+    def __init__(self, model: nn.Module, per_task: set[str], owners: torch.Tensor, ctx: Dist):
         self.ctx = ctx
         self.params = [p for p in model.parameters() if p.requires_grad]
         names = {id(p): n for n, p in model.named_parameters()}
-        self.is_head = [per_task.get(names[id(p)], False) for p in self.params]
+        self.is_head = [names[id(p)] in per_task for p in self.params]
         self.owners = owners.clamp(min=1).float()  # [T] ranks holding each task
 
     def __call__(self) -> None:

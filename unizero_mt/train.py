@@ -117,11 +117,11 @@ def weights_digest(model: torch.nn.Module) -> str:
     return digest.hexdigest()
 
 
-def _per_task_params(model: torch.nn.Module) -> dict[str, bool]:
+def _per_task_params(model: torch.nn.Module) -> set[str]:
     """Names of the parameters stacked over tasks (per-task heads), for gradient averaging."""
     if getattr(model, "num_head_sets", 1) == 1:
-        return {}
-    return {f"{module_name}.{name}": True for module_name, module in model.named_modules()
+        return set()
+    return {f"{module_name}.{name}" for module_name, module in model.named_modules()
             if isinstance(module, TaskLinear) for name, _ in module.named_parameters(recurse=False)}
 
 
