@@ -204,8 +204,12 @@ def test_matches_reference(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_matches_reference_atari_size(seed):
-    """18 actions, 50 simulations, the real model's depth cap of 5."""
+@pytest.mark.parametrize("on_host", [True, False], ids=["cpu_way", "accelerator_way"])
+def test_matches_reference_atari_size(seed, on_host, monkeypatch):
+    """18 actions, 50 simulations, the real model's depth cap of 5; both ways a search can run."""
+    import unizero_mt.search.mcts as mcts
+
+    monkeypatch.setattr(mcts, "host_driven", lambda device: on_host)
     keys = [0, 1, 2]
     legal = torch.ones(3, 18, dtype=torch.bool)
     legal[1, 9:] = False
@@ -334,14 +338,17 @@ def test_with_world_model():
     assert torch.isfinite(out.root_value).all() and torch.isfinite(out.q_values).all()
 
 
-def test_static_depth_steps_give_the_same_search(monkeypatch):
-    """Accelerators run min(k, max_depth) depth steps without reading the tree depth: extra steps change nothing."""
+def test_accelerator_way_gives_the_same_search(monkeypatch):
+    """Accelerators run min(k, max_depth) depth steps without reading the tree depth and score every
+    node at once: the extra steps and the extra scores change nothing."""
     import unizero_mt.search.mcts as mcts
 
-    keys, legal, cfg, max_depth, evaluate = random_case(5, num_roots=4)
-    cfg = replace(cfg, num_simulations=40)
-    exact, _ = run(evaluate, keys, legal, cfg, max_depth + 2)
-    monkeypatch.setattr(mcts, "_num_steps", lambda tree_depth, k, depth_cap: min(k, depth_cap))
-    static, _ = run(evaluate, keys, legal, cfg, max_depth + 2)
-    for x, y in zip(vars(exact).values(), vars(static).values()):
-        assert torch.equal(x, y)
+    for seed in range(4):
+        keys, legal, cfg, max_depth, evaluate = random_case(seed, num_roots=4)
+        cfg = replace(cfg, num_simulations=40)
+        exact, _ = run(evaluate, keys, legal, cfg, max_depth + 2, add_noise=True, greedy=False, seed=seed)
+        monkeypatch.setattr(mcts, "host_driven", lambda device: False)
+        static, _ = run(evaluate, keys, legal, cfg, max_depth + 2, add_noise=True, greedy=False, seed=seed)
+        monkeypatch.undo()
+        for x, y in zip(vars(exact).values(), vars(static).values()):
+            assert torch.equal(x, y)

@@ -103,6 +103,43 @@ def test_seeding_is_reproducible():
     np.testing.assert_array_equal(rollout(), rollout())
 
 
+@pytest.mark.parametrize("backend", list(EnvBackend))
+def test_tasks_stepped_concurrently_match_stepping_one_after_another(backend):
+    """send() to every task then recv() from each gives the same steps as step() task by task."""
+    def rollout(concurrent: bool):
+        cfg = EnvConfig(backend=backend)
+        envs = [AtariEnvs(game, 2, cfg, full_action_space=True, training=True, seed=k)
+                for k, game in enumerate(["Boxing", "Pong"])]
+        frames = [np.concatenate([e.reset() for e in envs])]
+        rng = np.random.default_rng(0)
+        for _ in range(25):
+            actions = rng.integers(0, FULL_ACTION_SPACE, (2, 2))
+            if concurrent:
+                for e, a in zip(envs, actions):
+                    e.send(a)
+                steps = [e.recv() for e in envs]
+            else:
+                steps = [e.step(a) for e, a in zip(envs, actions)]
+            frames.append(np.concatenate([s.obs for s in steps]))
+        for e in envs:
+            e.close()
+        return np.stack(frames)
+
+    np.testing.assert_array_equal(rollout(concurrent=True), rollout(concurrent=False))
+
+
+def test_send_and_recv_must_alternate():
+    envs = AtariEnvs("Pong", 2, EnvConfig(), full_action_space=True, training=True, seed=0)
+    envs.reset()
+    with pytest.raises(RuntimeError, match="recv\\(\\) called without send"):
+        envs.recv()
+    envs.send(np.zeros(2, np.int64))
+    with pytest.raises(RuntimeError, match="send\\(\\) called twice"):
+        envs.send(np.zeros(2, np.int64))
+    assert envs.recv().obs.shape == (2, 3, 64, 64)
+    envs.close()
+
+
 @pytest.mark.parametrize("game, score, expected", [
     ("Pong", -20.7, 0.0), ("Pong", 14.6, 1.0), ("Alien", 600.0, (600 - 227.8) / (7127.7 - 227.8)),
     ("Boxing", 7.0, (7 - 0.1) / (12.1 - 0.1)), ("Freeway", 29.6, 1.0),

@@ -39,6 +39,7 @@ class Actor:
         self.slots = torch.arange(self.num_slots, device=self.device)
         self.task_ids = torch.tensor(self.tasks, device=self.device).repeat_interleave(num_envs)  # [S]
         self.legal = legal[self.task_ids]  # [S, A]
+        self.groups = model.task_groups(self.task_ids)  # head packing of the slots, fixed for the run
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device)
         self.obs = np.concatenate([env.reset() for env in self.envs])  # [S, 3, 64, 64]
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
@@ -59,7 +60,8 @@ class Actor:
         with autocast(self.device, self.bf16):
             with stage(t, "root_step"):
                 session, root, latents = self.model.start_search(
-                    frames, self.task_ids, self.context.gather(self.slots), self.cfg.search.num_simulations + 1)
+                    frames, self.task_ids, self.context.gather(self.slots), self.cfg.search.num_simulations + 1,
+                    self.groups)
             with stage(t, "search"):
                 out = run_search(session if t is None else TimedSession(session, t), root, self.legal,
                                  self.cfg.search, add_noise=self.training, greedy=not self.training,
@@ -73,11 +75,14 @@ class Actor:
             with stage(t, "device_to_host"):
                 actions = out.action.cpu().numpy()
         with stage(t, "env_step"):
-            steps = [env.step(actions[k * self.num_envs:(k + 1) * self.num_envs])
-                     for k, env in enumerate(self.envs)]
-            self.obs = np.concatenate([s.obs for s in steps])
+            for k, env in enumerate(self.envs):  # every task's envs step at once, in ale_py's threads
+                env.send(actions[k * self.num_envs:(k + 1) * self.num_envs])
         with stage(t, "context"):
             self.context.push(self.slots, latents, out.action)
+        with stage(t, "env_step"):
+            steps = [env.recv() for env in self.envs]
+            self.obs = np.concatenate([s.obs for s in steps])
+        with stage(t, "context"):
             ended = np.concatenate([s.episode_end for s in steps])
             if ended.any():
                 self.context.reset(torch.from_numpy(ended).to(self.device))

@@ -4,6 +4,8 @@
 
 Default: the reference config (2 Atari tasks x 8 envs, 50 simulations, 768-wide 2-layer
 transformer, conv encoder with 64 channels). "search_tree" is the search minus its model calls.
+Throughput is timed first with no stage timer; the split comes from a second pass whose timer
+synchronizes the device around every stage (``split_pass_slowdown`` is its extra cost).
 """
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import time
 
 import torch
 
-from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory
+from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory, sync
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
@@ -34,19 +36,24 @@ def measure_collect(cfg: Config, device: torch.device, steps: int, warmup: int) 
           f"bf16={actor.bf16}", flush=True)
     for _ in range(warmup):
         collect_step(actor, replays, generator)
+    reset_peak_memory(device)
+    start = time.perf_counter()  # throughput first, without the split's device syncs
+    for _ in range(steps):
+        collect_step(actor, replays, generator)
+    sync(device)
+    elapsed = time.perf_counter() - start
     timer = StageTimer(device)
     actor.timer = timer
-    reset_peak_memory(device)
     start = time.perf_counter()
     for _ in range(steps):
         collect_step(actor, replays, generator)
-    elapsed = time.perf_counter() - start
+    timed = time.perf_counter() - start
     actor.close()
     split = {k: v / steps for k, v in timer.totals.items()}
     split["search_tree"] = split.pop("search") - split["search_model"]
-    split["other"] = elapsed / steps - sum(split.values())
+    split["other"] = timed / steps - sum(split.values())
     numbers = {"env_steps_per_s": steps * actor.num_slots / elapsed, "seconds_per_batched_step": elapsed / steps,
-               "peak_memory_mb": peak_memory_mb(device)}
+               "peak_memory_mb": peak_memory_mb(device), "split_pass_slowdown": timed / elapsed}
     numbers.update({f"split_{k}_s": v for k, v in split.items()})
     numbers["tree_share_of_search"] = split["search_tree"] / (split["search_tree"] + split["search_model"]
                                                               + split["root_step"])

@@ -5,8 +5,9 @@
 atari8, nlayer 12 (multitask model: D=768, 12 heads, 256 encoder channels), 8 envs per task,
 50 simulations, 8 x 32 windows of H=10. Projects the wall time of atari8 x 400k env steps per task
 at replay ratio 0.25 (collection and updates alternate in one process; evaluation not included).
-Designed to finish in a few minutes on an H100-class GPU; ``--quick`` shrinks everything so the
-same code path can be checked on a CPU.
+Also times the search tree alone (64 roots x 18 actions x 50 simulations, fake model) both ways a
+search can run, to confirm on the GPU which is faster there. Designed to finish in a few minutes
+on an H100-class GPU; ``--quick`` shrinks everything so the same code path can be checked on a CPU.
 """
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import argparse
 
 from unizero_mt.bench.collect import measure_collect
 from unizero_mt.bench.common import add_common_args, report, setup
+from unizero_mt.bench.search import tree_overhead_both_ways
 from unizero_mt.bench.train import measure_train
+from unizero_mt.config import SearchConfig
 from unizero_mt.hydra_app import compose
 
 PAPER = ["tasks=atari8", "model=multitask", "env.num_envs=8", "search.num_simulations=50",
@@ -35,6 +38,9 @@ def main() -> None:
     overrides = QUICK if args.quick else PAPER
     cfg = compose([*overrides, f"train.device={device}"])
     steps, updates = (2, 2) if args.quick else (args.collect_steps, args.updates)
+    roots, sims = (8, 4) if args.quick else (64, 50)
+    trees = tree_overhead_both_ways(roots, 18, SearchConfig(num_simulations=sims), cfg.train.horizon - 1
+                                    - cfg.search.infer_context, 3, device)
     collect = measure_collect(cfg, device, steps, warmup=2)
     learn = measure_train(cfg, device, updates, warmup=2)
     tasks = len(cfg.tasks.games)
@@ -50,6 +56,8 @@ def main() -> None:
                "projected_total_hours": collect_h + train_h}
     numbers.update({f"collect_{k}": v for k, v in collect.items() if k.startswith("split_")})
     numbers.update({f"train_{k}": v for k, v in learn.items() if k.startswith("split_")})
+    for way, t in trees.items():
+        numbers.update({f"tree_{way}_us_per_sim": t["us_per_sim"], f"tree_{way}_kernels_per_sim": t["kernels_per_sim"]})
     report("gpu profile", {"overrides": overrides, "env_steps_per_task": ENV_STEPS_PER_TASK,
                            "replay_ratio": cfg.train.replay_ratio}, numbers, args, device)
 

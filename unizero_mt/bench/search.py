@@ -1,7 +1,10 @@
 """Search speed: the tree's own cost per simulation, and a full search with the real world model.
 
 The tree cost is measured with a model that costs almost nothing (precomputed evaluations), so
-all that is timed is selection, bookkeeping and backup. The full search builds a WorldModel and
+all that is timed is selection, bookkeeping and backup, both ways a search can run (the CPU way
+and the accelerator way, see ``unizero_mt.search.mcts.host_driven``), with the aten ops each
+dispatches per simulation: on a GPU every non-view op is a kernel launch, and a small tree is
+bound by launches, so the op count predicts its cost there. The full search builds a WorldModel and
 times ``start_search`` + ``run_search``; the part spent outside ``session.expand`` is the tree's.
 Times are the minimum over repeats, on one thread.
 """
@@ -13,12 +16,13 @@ import time
 
 import torch
 from torch import Tensor
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from unizero_mt.bench.common import sync
 from unizero_mt.config import ModelConfig, SearchConfig
 from unizero_mt.profiling import StageTimer, TimedSession
 from unizero_mt.search.interface import NodeEval, SearchSession
-from unizero_mt.search.mcts import run_search
+from unizero_mt.search.mcts import host_driven, run_search
 
 
 class TableSession:
@@ -42,14 +46,30 @@ class TableSession:
         return NodeEval(self.reward[k], self.logits[k], self.value[k])
 
 
-def _search(session: SearchSession, root: NodeEval, legal: Tensor, cfg: SearchConfig, seed: int) -> None:
+class OpCounter(TorchDispatchMode):
+    """Counts dispatched aten ops, and those that are not views (kernel launches on a GPU)."""
+
+    def __init__(self):
+        super().__init__()
+        self.ops = 0
+        self.kernels = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops += 1
+        self.kernels += not func.is_view
+        return func(*args, **(kwargs or {}))
+
+
+def _search(session: SearchSession, root: NodeEval, legal: Tensor, cfg: SearchConfig, seed: int,
+            on_host: bool | None = None) -> None:
     run_search(session, root, legal, cfg, add_noise=True, greedy=False,
-               generator=torch.Generator().manual_seed(seed))
+               generator=torch.Generator().manual_seed(seed), on_host=on_host)
 
 
 def tree_overhead(roots: int, actions: int, cfg: SearchConfig, max_depth: int, repeats: int,
-                  device: torch.device) -> dict[str, float]:
-    """Seconds per search with the table model, and per simulation (whole batch and per root)."""
+                  device: torch.device, on_host: bool | None = None) -> dict[str, float]:
+    """Seconds per search with the table model, per simulation (whole batch and per root), and
+    aten ops / kernel launches per simulation."""
     session = TableSession(roots, actions, cfg.num_simulations + 1, max_depth, device)
     legal = torch.ones(roots, actions, dtype=torch.bool, device=device)
     best = float("inf")
@@ -57,12 +77,28 @@ def tree_overhead(roots: int, actions: int, cfg: SearchConfig, max_depth: int, r
         root = session.root()
         sync(device)
         start = time.perf_counter()
-        _search(session, root, legal, cfg, i)
+        _search(session, root, legal, cfg, i, on_host)
         sync(device)
         if i:
             best = min(best, time.perf_counter() - start)
+    with OpCounter() as counter:
+        _search(session, session.root(), legal, cfg, 0, on_host)
     per_sim = best / cfg.num_simulations
-    return {"search_s": best, "us_per_sim": per_sim * 1e6, "us_per_sim_per_root": per_sim * 1e6 / roots}
+    return {"search_s": best, "us_per_sim": per_sim * 1e6, "us_per_sim_per_root": per_sim * 1e6 / roots,
+            "ops_per_sim": counter.ops / cfg.num_simulations, "kernels_per_sim": counter.kernels / cfg.num_simulations}
+
+
+def tree_overhead_both_ways(roots: int, actions: int, cfg: SearchConfig, max_depth: int, repeats: int,
+                            device: torch.device) -> dict[str, dict[str, float]]:
+    """``tree_overhead`` the CPU way and the accelerator way; prints one line each."""
+    result = {}
+    for name, on_host in (("cpu_way", True), ("accelerator_way", False)):
+        t = tree_overhead(roots, actions, cfg, max_depth, repeats, device, on_host)
+        print(f"tree overhead, fake model, max_depth {max_depth}, {name:15s}: {t['search_s'] * 1e3:6.1f} ms/search, "
+              f"{t['us_per_sim']:5.0f} us per simulation ({t['us_per_sim_per_root']:.2f} per root), "
+              f"{t['kernels_per_sim']:.0f} kernels ({t['ops_per_sim']:.0f} aten ops) per simulation", flush=True)
+        result[name] = t
+    return result
 
 
 def full_search(model_cfg: ModelConfig, roots: int, actions: int, num_tasks: int, cfg: SearchConfig,
@@ -127,12 +163,11 @@ def main() -> None:
     shape = f"{args.roots} roots x {args.actions} actions x {args.simulations} simulations"
     print(f"search bench on {device} ({torch.__version__}, {args.threads} thread(s)): {shape}")
 
-    tree = tree_overhead(args.roots, args.actions, cfg, max_depth, args.repeats, device)
-    print(f"tree overhead, fake model, max_depth {max_depth}: {tree['search_s'] * 1e3:.1f} ms per search, "
-          f"{tree['us_per_sim']:.0f} us per simulation, {tree['us_per_sim_per_root']:.2f} us per simulation per root")
+    both = tree_overhead_both_ways(args.roots, args.actions, cfg, max_depth, args.repeats, device)
+    tree = both["cpu_way" if host_driven(device) else "accelerator_way"]  # the way a search runs on this device
     result: dict = {"device": str(device), "torch": torch.__version__, "threads": args.threads,
                     "roots": args.roots, "actions": args.actions, "search": vars(cfg), "fake_max_depth": max_depth,
-                    "tree_overhead": tree}
+                    "tree_overhead": tree, "tree_overhead_both_ways": both}
 
     if not args.no_model:
         model_cfg = ModelConfig(nlayer=args.nlayer, nhead=args.nhead, latent_dim=args.latent_dim,

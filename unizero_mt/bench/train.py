@@ -3,7 +3,8 @@
     python -m unizero_mt.bench train [--updates N] [--json OUT] [--baseline OLD] -- [hydra overrides]
 
 Default: the reference config (2 Atari tasks x 32 windows x H=10 = batch 64, 768-wide 2-layer
-transformer, conv encoder with 64 channels); replay filled with random frames.
+transformer, conv encoder with 64 channels); replay filled with random frames. Throughput is
+timed first with no stage timer, the split in a second pass (``split_pass_slowdown``).
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import time
 import numpy as np
 import torch
 
-from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory
+from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory, sync
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner
@@ -49,17 +50,23 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
           f"bf16={learner.bf16}", flush=True)
     for _ in range(warmup):
         learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
+    reset_peak_memory(device)
+    start = time.perf_counter()  # throughput first, without the split's device syncs
+    for _ in range(updates):
+        learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
+    sync(device)
+    elapsed = time.perf_counter() - start
     timer = StageTimer(device)
     learner.timer = timer
-    reset_peak_memory(device)
     start = time.perf_counter()
     for _ in range(updates):
         with timer("sample"):
             windows = sample_balanced(replays, cfg.train.task_batch_size, window, rng)
         learner.update(windows, rng, generator)
-    elapsed = time.perf_counter() - start
+    timed = time.perf_counter() - start
     numbers = {"updates_per_s": updates / elapsed, "samples_per_s": updates * batch / elapsed,
-               "seconds_per_update": elapsed / updates, "peak_memory_mb": peak_memory_mb(device)}
+               "seconds_per_update": elapsed / updates, "peak_memory_mb": peak_memory_mb(device),
+               "split_pass_slowdown": timed / elapsed}
     numbers.update({f"split_{k}_s": v / updates for k, v in timer.totals.items()})
     return numbers
 

@@ -14,6 +14,7 @@ from unizero_mt.data.replay import Windows
 from unizero_mt.learn.losses import LossCoefficients, LossInputs, unizero_loss
 from unizero_mt.learn.reanalyze import reanalyze_policies
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
+from unizero_mt.model.heads import TaskGroups
 from unizero_mt.precision import autocast, uses_bf16
 from unizero_mt.profiling import StageTimer, stage
 
@@ -73,14 +74,15 @@ class Learner:
         return autocast(self.device, self.bf16)
 
     @torch.no_grad()
-    def _targets(self, w: DeviceWindows) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _targets(self, w: DeviceWindows, groups: TaskGroups) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Target latents [B, H, D], n-step values [B, H] and their mask, from the target model."""
         h, n = self.train_cfg.horizon, self.train_cfg.td_steps
         self.target.eval()
         with self._autocast():
             encoded = self.target.encode(w.frames[:, 1:h + n])  # rows 1..H+n-1, each frame encoded once
             target_latents = encoded[:, :h]  # rows 1..H
-            shifted = self.target.forward_latents(encoded[:, n - 1:n - 1 + h], w.actions[:, n:n + h], w.task_ids)
+            shifted = self.target.forward_latents(encoded[:, n - 1:n - 1 + h], w.actions[:, n:n + h], w.task_ids,
+                                                  groups)
         bootstrap = self.target.support.to_scalar(shifted.value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
                                                   n, self.train_cfg.discount, h)
@@ -92,6 +94,8 @@ class Learner:
         t = self.timer
         with stage(t, "to_device"):
             w = to_device(windows, self.device)
+            # Head packing sized from the host's task ids: no device read.
+            groups = self.model.task_groups(w.task_ids, int(np.bincount(windows.task_ids).max()))
         policy_target = w.policy[:, :h]
         if self.train_cfg.reanalyze_fraction > 0:
             chosen = np.flatnonzero(rng.random(len(windows.task_ids)) < self.train_cfg.reanalyze_fraction)
@@ -100,13 +104,13 @@ class Learner:
                     policy_target = reanalyze_policies(self.model, w, torch.from_numpy(chosen).to(self.device),
                                                        policy_target, self.legal, self.cfg, search_generator)
         with stage(t, "targets"):
-            target_latents, values, value_mask = self._targets(w)
+            target_latents, values, value_mask = self._targets(w, groups)
         with stage(t, "forward_backward"):
             masks = step_masks(w.has_action, w.same_episode, h)
             support = self.model.support
             self.model.train()
             with self._autocast():
-                out = self.model(w.frames[:, :h], w.actions[:, :h], w.task_ids)
+                out = self.model(w.frames[:, :h], w.actions[:, :h], w.task_ids, groups)
             inputs = LossInputs(
                 next_latents=out.next_latents, target_latents=target_latents,
                 reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),
@@ -123,16 +127,20 @@ class Learner:
                 self.grad_sync()
             # A non-finite loss on any rank makes the (averaged) gradient non-finite: every rank skips together.
             grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.train_cfg.grad_clip)
-            logged = {k: v.detach()[self.own_tasks].cpu().numpy() for k, v in terms.items()}
-            if not (torch.isfinite(grad_norm) and torch.isfinite(loss)):
+            # One device->host read per update: loss, gradient norm and every per-task term.
+            per_task = [v.detach()[self.own_tasks].float() for v in terms.values()]
+            host = torch.cat([torch.stack([loss.detach().float(), grad_norm.float()]), *per_task]).cpu().numpy()
+            loss_value, grad_value = float(host[0]), float(host[1])
+            logged = dict(zip(terms, np.split(host[2:], len(terms))))
+            if not (math.isfinite(grad_value) and math.isfinite(loss_value)):
                 self.optimizer.zero_grad(set_to_none=True)
                 self.skipped += 1
-                return {"skipped": True, "loss": float(loss.detach()), "terms": logged}
+                return {"skipped": True, "loss": loss_value, "terms": logged}
             self.optimizer.step()
         self.updates += 1
         with stage(t, "ema"):
             self._update_target()
-        return {"skipped": False, "loss": float(loss.detach()), "grad_norm": float(grad_norm), "terms": logged}
+        return {"skipped": False, "loss": loss_value, "grad_norm": grad_value, "terms": logged}
 
     @torch.no_grad()
     def _update_target(self) -> None:

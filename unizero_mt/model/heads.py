@@ -19,11 +19,13 @@ from unizero_mt.model.latent_norm import LatentNormLayer
 class TaskGroups:
     """The packing of a batch by head set, computed once per batch of task ids.
 
-    Sizing the pack reads the largest task count on the host (one sync), so the search computes
-    it once per root batch and the learner once per forward.
+    Sizing the pack needs the largest task count on the host. Without ``capacity`` it is read
+    from the device (one sync); callers that know it from host-side task ids pass it (the
+    learner), or build the groups once for ids that never change (an actor's env slots).
     """
 
-    def __init__(self, head_ids: Tensor, num_sets: int):
+    def __init__(self, head_ids: Tensor, num_sets: int, capacity: int | None = None):
+        """``capacity``, when given, must be the exact largest count of one head set in ``head_ids``."""
         self.num_sets = num_sets
         self.size = head_ids.shape[0]
         if num_sets == 1:
@@ -33,7 +35,7 @@ class TaskGroups:
         counts = torch.bincount(head_ids, minlength=num_sets)  # [T]
         if counts.numel() != num_sets:
             raise ValueError(f"task ids must be in [0, {num_sets}), got up to {counts.numel() - 1}")
-        self.capacity = int(counts.max())
+        self.capacity = int(counts.max()) if capacity is None else capacity
         order = torch.argsort(head_ids, stable=True)
         first = torch.cumsum(counts, 0) - counts  # [T] first sorted position of each task
         rank = torch.empty_like(head_ids)

@@ -57,10 +57,13 @@ class WorldModel(nn.Module):
             self.num_head_sets, d, cfg.head_hidden, cfg.support_bins,
             LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature))
 
-    def task_groups(self, task_ids: Tensor) -> TaskGroups:
-        """The head packing for task ids [B]; with shared heads every task uses set 0."""
+    def task_groups(self, task_ids: Tensor, capacity: int | None = None) -> TaskGroups:
+        """The head packing for task ids [B]; with shared heads every task uses set 0.
+
+        ``capacity``: the largest number of rows of one task, if known on the host (no device read).
+        """
         head_ids = task_ids if self.num_head_sets > 1 else torch.zeros_like(task_ids)
-        return TaskGroups(head_ids, self.num_head_sets)
+        return TaskGroups(head_ids, self.num_head_sets, capacity)
 
     def encode(self, frames: Tensor) -> Tensor:
         """uint8 frames [N, 3, 64, 64] -> normalized latents [N, D] (float32); any leading dims work."""
@@ -72,18 +75,23 @@ class WorldModel(nn.Module):
         b, length, d = latents.shape
         return torch.stack([latents, self.action_embedding(actions).to(latents.dtype)], dim=2).reshape(b, 2 * length, d)
 
-    def forward(self, frames: Tensor, actions: Tensor, task_ids: Tensor) -> WorldModelOutput:
-        """Training pass: frames uint8 [B, L, 3, 64, 64], actions long [B, L], task_ids long [B]."""
-        return self.forward_latents(self.encode(frames), actions, task_ids)  # latents [B, L, D]
+    def forward(self, frames: Tensor, actions: Tensor, task_ids: Tensor,
+                groups: TaskGroups | None = None) -> WorldModelOutput:
+        """Training pass: frames uint8 [B, L, 3, 64, 64], actions long [B, L], task_ids long [B].
 
-    def forward_latents(self, latents: Tensor, actions: Tensor, task_ids: Tensor) -> WorldModelOutput:
+        ``groups``: ``task_groups(task_ids)`` if the caller already has it.
+        """
+        return self.forward_latents(self.encode(frames), actions, task_ids, groups)  # latents [B, L, D]
+
+    def forward_latents(self, latents: Tensor, actions: Tensor, task_ids: Tensor,
+                        groups: TaskGroups | None = None) -> WorldModelOutput:
         """The same pass from given latents [B, L, D] (e.g. predicted ones along a search path)."""
         b, length, _ = latents.shape
         if length > self.horizon:
             raise ValueError(f"sequence of {length} steps exceeds the horizon {self.horizon}")
         x = self._interleave(latents, actions) + self.position_embedding.weight[:2 * length]  # [B, 2L, D]
         h = self.transformer(x)  # [B, 2L, D]
-        groups = self.task_groups(task_ids)
+        groups = self.task_groups(task_ids) if groups is None else groups
         policy_logits, value_logits = self.decision_head(h[:, 0::2], groups)
         next_latents, reward_logits = self.dynamics_head(h[:, 1::2], groups)
         return WorldModelOutput(latents, policy_logits, value_logits, reward_logits, next_latents)
@@ -94,21 +102,22 @@ class WorldModel(nn.Module):
         return self.position_embedding.weight.dtype
 
     @torch.no_grad()
-    def start_search(self, frames: Tensor, task_ids: Tensor, context: Context,
-                     num_nodes: int) -> tuple[TreeSession, NodeEval, Tensor]:
+    def start_search(self, frames: Tensor, task_ids: Tensor, context: Context, num_nodes: int,
+                     groups: TaskGroups | None = None) -> tuple[TreeSession, NodeEval, Tensor]:
         """Root step for R roots of any mix of tasks.
 
         frames uint8 [R, 3, 64, 64], task_ids long [R], context of C steps per root, num_nodes
         tree nodes per root (node 0 = the root). Each root attends over its last ``length``
         context steps at positions 0..2*length, exactly as a full-sequence forward over them.
-        Returns the session, the root's NodeEval (reward 0) and the root latents [R, D].
+        ``groups``: ``task_groups(task_ids)``, if already built. Returns the session, the root's
+        NodeEval (reward 0) and the root latents [R, D].
         """
         roots, capacity = context.actions.shape
         max_depth = self.horizon - 1 - capacity
         if max_depth < 0:
             raise ValueError(f"context of {capacity} steps leaves no room within the horizon {self.horizon}")
         z = self.encode(frames)  # [R, D]
-        groups = self.task_groups(task_ids)
+        groups = self.task_groups(task_ids) if groups is None else groups
         rows = torch.arange(roots, device=z.device)
         context_tokens = 2 * capacity + 1
         tokens = torch.cat([self._interleave(context.latents.to(z.dtype), context.actions),

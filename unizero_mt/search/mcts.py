@@ -7,8 +7,10 @@ over roots.
 Where the tree lives: on the model's device, as torch tensors. Latents and KV never leave the model
 and nothing crosses to the host per simulation on an accelerator (the selection loop runs a fixed
 min(k, max_depth) depth steps at simulation k, masked per root, so no step waits on the device).
-On a CPU device, where reading a number costs nothing, the exact tree depth is read once per
-simulation to skip depth steps no root needs. Measured on one CPU thread (64 roots x 18 actions x
+On an accelerator, selection also scores every node once per simulation and descends by
+gathers, cutting kernel launches. On a CPU device, where reading a number costs nothing and
+arithmetic dominates, the exact tree depth is read once per simulation to skip depth steps no
+root needs, and only the path's nodes are scored (``host_driven``). Measured on one CPU thread (64 roots x 18 actions x
 50 simulations, depth cap 5): this tree costs about 0.75 ms per simulation, about 1% of a full
 search with the nlayer-2 world model (about 3.3 s); the same algorithm in numpy on the host costs
 about 0.4 ms. That saving is too small to matter on a CPU, and on an accelerator a host tree would
@@ -72,6 +74,17 @@ def choose_action(visits: Tensor, prior: Tensor, temperature: float, greedy: boo
     return (logits + gumbel).argmax(dim=1)
 
 
+def host_driven(device: torch.device) -> bool:
+    """How a search runs on ``device``; both ways give the same search.
+
+    On a CPU (True) reading a number costs nothing and arithmetic dominates: the tree depth is
+    read each simulation and PUCT scores only the nodes on the path. Elsewhere (False) nothing
+    waits on the device and PUCT scores every node once per simulation, which needs about a
+    third of the kernel launches (``python -m unizero_mt.bench search`` counts them).
+    """
+    return device.type == "cpu"
+
+
 def _num_steps(tree_depth: int | None, k: int, max_depth: int) -> int:
     """Depth steps for simulation k: the tree is at most k - 1 deep before it."""
     bound = k if tree_depth is None else tree_depth + 1
@@ -79,13 +92,15 @@ def _num_steps(tree_depth: int | None, k: int, max_depth: int) -> int:
 
 
 def run_search(session: SearchSession, root: NodeEval, legal: Tensor, cfg: SearchConfig, *,
-               add_noise: bool, greedy: bool, generator: torch.Generator | None = None) -> SearchOutput:
+               add_noise: bool, greedy: bool, generator: torch.Generator | None = None,
+               on_host: bool | None = None) -> SearchOutput:
     """Run ``cfg.num_simulations`` simulations from every root; results on root.prior_logits.device.
 
     root: the model's evaluation of the roots (its ``reward`` is ignored); legal [R, A] bool, at
     least one legal action per root, applied at every node. Statistics are kept in float64 when
     the model gives float64 values, else float32. Deterministic given ``generator``; with noise
     off and greedy action choice a root's result does not depend on the other roots in the batch.
+    ``on_host``: run the CPU way or the accelerator way (default: ``host_driven(device)``).
     """
     device = root.prior_logits.device
     dtype = torch.promote_types(root.value.dtype, torch.float32)
@@ -104,11 +119,12 @@ def run_search(session: SearchSession, root: NodeEval, legal: Tensor, cfg: Searc
     tree = init_tree(prior, root.value.to(dtype), legal, cfg.num_simulations + 1)
     rows = torch.arange(r, device=device)
     dummy_slot = legal.to(torch.int8).argmax(dim=1)  # [R] first legal slot of the root
-    tree_depth = 0 if device.type == "cpu" else None
+    on_host = host_driven(device) if on_host is None else on_host
+    tree_depth = 0 if on_host else None
 
     for k in range(1, cfg.num_simulations + 1):
         steps = _num_steps(tree_depth, k, max_depth)
-        sel = select(tree, steps, k)
+        sel = select(tree, steps, k, score_all_nodes=not on_host)
         parent = torch.where(sel.expand, sel.parent, 0)  # [R]
         slot = torch.where(sel.expand, sel.slot, dummy_slot)
         action = tree.actions[rows, parent, slot]

@@ -117,54 +117,76 @@ def normalize_q(q: Tensor, q_min: Tensor, q_span: Tensor) -> Tensor:
     return ((q - q_min) / q_span).clamp(0.0, 1.0)
 
 
-def puct_slot(tree: Tree, flat: Tensor) -> tuple[Tensor, Tensor]:
-    """PUCT (eq. 5) at nodes ``flat`` [R] (row-major ids r * (N+1) + n); returns (slot [R], child [R]).
+def _puct_choice(prior: Tensor, n: Tensor, q: Tensor, mean: Tensor, coef: Tensor, q_min: Tensor, q_span: Tensor,
+                 invalid: Tensor) -> Tensor:
+    """The PUCT slot (eq. 5) [..., 1] from per-slot stats [..., S] and per-node mean, coef [...].
 
     Unvisited children take the node's own mean value as Q (as mctx does): a fresh action is
     judged as good as its parent so far, not as the worst value in the tree. Ties (every score
     is equal at a node's first selection, where sum_b N = 0) go to the higher prior, then the
     lower slot, so a node's first child is its most likely action.
     """
+    q = torch.where(n > 0, q, mean[..., None])
+    score = normalize_q(q, q_min, q_span) + prior * coef[..., None] / (1.0 + n)
+    score = score.masked_fill(invalid, -torch.inf)
+    best = score.amax(dim=-1, keepdim=True)
+    return prior.masked_fill(score < best, -1.0).argmax(dim=-1, keepdim=True)
+
+
+def puct_slot(tree: Tree, flat: Tensor) -> tuple[Tensor, Tensor]:
+    """PUCT at nodes ``flat`` [R] (row-major ids r * (N+1) + n); returns (slot [R], child [R])."""
     s = tree.invalid.shape[1]
     kids = tree.children.view(-1, s).index_select(0, flat)  # [R, S]
     prior, n, q = tree.edges.view(-1, 3, s).index_select(0, flat).unbind(1)  # 3 x [R, S]
     mean, coef = tree.node_stats.view(-1, 2).index_select(0, flat).unbind(1)  # 2 x [R]
-    q = torch.where(n > 0, q, mean[:, None])
-    score = normalize_q(q, tree.q_min, tree.q_span) + prior * coef[:, None] / (1.0 + n)
-    score = score.masked_fill(tree.invalid, -torch.inf)
-    best = score.amax(dim=1, keepdim=True)  # [R, 1]
-    slot = prior.masked_fill(score < best, -1.0).argmax(dim=1, keepdim=True)  # [R, 1]
+    slot = _puct_choice(prior, n, q, mean, coef, tree.q_min, tree.q_span, tree.invalid)  # [R, 1]
     return slot.squeeze(1), kids.gather(1, slot).squeeze(1)
 
 
-def select(tree: Tree, num_steps: int, node_id: int) -> Selection:
+def puct_choices(tree: Tree) -> Tensor:
+    """PUCT at every node of every tree at once, NULL included (whose child is NULL): [R, N+1, 2] (slot, child)."""
+    prior, n, q = tree.edges.unbind(2)  # 3 x [R, N+1, S]
+    mean, coef = tree.node_stats.unbind(2)  # 2 x [R, N+1]
+    slot = _puct_choice(prior, n, q, mean, coef, tree.q_min[:, :, None], tree.q_span[:, :, None],
+                        tree.invalid[:, None])  # [R, N+1, 1]
+    return torch.cat([slot, tree.children.gather(2, slot)], dim=2)
+
+
+def select(tree: Tree, num_steps: int, node_id: int, score_all_nodes: bool = False) -> Selection:
     """Descend every tree from its root with PUCT in ``num_steps`` vectorized depth steps.
 
     A root stops at the first unexpanded slot, whose new node gets id ``node_id``, or after
     ``num_steps`` descents into expanded nodes: with ``num_steps`` = min(tree depth + 1, max_depth)
     the latter happens only on reaching an expanded node at max_depth, a leaf that is never
-    expanded (the simulation backs up its value again). Roots that stopped re-select at their last
-    node without effect (the chosen child is still NULL), so no step waits on the device.
+    expanded (the simulation backs up its value again). A root that stopped walks on through the
+    NULL row (whose every child is NULL), so no step waits on the device.
+
+    ``score_all_nodes``: score every node once and make each depth step one gather, instead of
+    scoring the path's nodes step by step. Same result, fewer kernel launches (for launch-bound
+    accelerators), more arithmetic (slower on a CPU).
     """
     r, n1 = tree.visits.shape
     null = n1 - 1
-    device = tree.visits.device
-    base = torch.arange(r, device=device) * n1  # [R]
-    node = torch.zeros(r, dtype=torch.long, device=device)
-    active = torch.ones(r, dtype=torch.bool, device=device)
+    node = torch.zeros(r, dtype=torch.long, device=tree.visits.device)
+    base = torch.arange(r, device=node.device) * n1  # [R]
+    choices = puct_choices(tree) if score_all_nodes else None  # [R, N+1, 2]
     path, slots = [node], []
     for _ in range(num_steps):
-        slot, child = puct_slot(tree, base + node)
-        new = child == null
-        path.append(torch.where(active, torch.where(new, node_id, child), null))
+        if choices is None:
+            slot, node = puct_slot(tree, base + node)
+        else:
+            slot, node = choices.gather(1, node[:, None, None].expand(r, 1, 2)).view(r, 2).unbind(1)
+        path.append(node)
         slots.append(slot)
-        node = torch.where(new, node, child)
-        active = active & ~new
-    path_t = torch.stack(path, dim=1)  # [R, L+1]
+    path_t = torch.stack(path, dim=1)  # [R, L+1]: root, expanded nodes, then NULL
     slots_t = torch.stack(slots, dim=1)  # [R, L]
-    depth = (path_t != null).sum(dim=1) - 1  # [R]
+    reached = (path_t != null).sum(dim=1)  # [R] expanded nodes on the path, root included
+    expand = reached <= num_steps  # a NULL was reached: the new node goes there
+    depth = torch.where(expand, reached, num_steps)  # [R]
+    at = depth[:, None]
+    path_t = path_t.scatter(1, at, torch.where(expand[:, None], node_id, path_t.gather(1, at)))
     above = (depth - 1)[:, None]
-    return Selection(path=path_t, slots=slots_t, depth=depth, expand=~active,
+    return Selection(path=path_t, slots=slots_t, depth=depth, expand=expand,
                      parent=path_t.gather(1, above).squeeze(1), slot=slots_t.gather(1, above).squeeze(1))
 
 

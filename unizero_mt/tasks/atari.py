@@ -6,6 +6,9 @@ actions, up to 30 no-op starts, a 108k-frame cap, the unclipped reward and its c
 training version, life loss as a training-only terminal, and auto-reset in the same step
 (the frame that ended an episode is returned separately as ``final_obs``).
 
+``step`` is ``send`` then ``recv``: sending every task's actions before receiving any lets the
+tasks' envs step at the same time (ale_py steps in its own threads, outside the GIL).
+
 Two backends: ale_py's native multithreaded ``AtariVectorEnv`` (default: fastest measured
 here) and gymnasium's ``SyncVectorEnv`` over ``AtariPreprocessing``.
 """
@@ -77,6 +80,7 @@ class AtariEnvs:
         self._lengths = np.zeros(num_envs, dtype=np.int64)
         self._lives = np.zeros(num_envs, dtype=np.int64)
         self._started = False
+        self._pending: np.ndarray | None = None  # actions sent, not yet received
 
     def reset(self) -> np.ndarray:
         """Reset all envs; only the first call seeds (reseeding reloads the ROM, ~150 ms)."""
@@ -87,8 +91,23 @@ class AtariEnvs:
         self._lives[:] = np.asarray(info["lives"])
         return _to_chw(obs)
 
-    def step(self, actions: np.ndarray) -> EnvStep:
-        obs, reward, terminated, truncated, info = self._env.step(np.asarray(actions, dtype=np.int64))
+    def send(self, actions: np.ndarray) -> None:
+        """Start stepping with ``actions`` [N]; the ale_vector backend returns at once."""
+        if self._pending is not None:
+            raise RuntimeError(f"{self.game}: send() called twice without recv()")
+        self._pending = np.asarray(actions, dtype=np.int64)
+        if self._backend is EnvBackend.ale_vector:
+            self._env.send(self._pending)
+
+    def recv(self) -> EnvStep:
+        """Wait for the step started by ``send``."""
+        if self._pending is None:
+            raise RuntimeError(f"{self.game}: recv() called without send()")
+        if self._backend is EnvBackend.ale_vector:
+            obs, reward, terminated, truncated, info = self._env.recv()
+        else:
+            obs, reward, terminated, truncated, info = self._env.step(self._pending)
+        self._pending = None
         reward = np.asarray(reward, dtype=np.float32)
         terminated = np.asarray(terminated, dtype=bool)
         truncated = np.asarray(truncated, dtype=bool)
@@ -113,6 +132,10 @@ class AtariEnvs:
         train_reward = np.clip(reward, -1.0, 1.0) if self.clip_rewards else reward
         return EnvStep(obs, reward, train_reward, terminal, episode_end, truncated, final_obs,
                        episode_return, episode_length)
+
+    def step(self, actions: np.ndarray) -> EnvStep:
+        self.send(actions)
+        return self.recv()
 
     def close(self) -> None:
         self._env.close()

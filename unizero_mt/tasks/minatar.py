@@ -50,6 +50,7 @@ class MinAtarEnvs:
         self.max_steps = cfg.max_episode_frames // cfg.frame_skip
         self._returns = np.zeros(num_envs)
         self._lengths = np.zeros(num_envs, dtype=np.int64)
+        self._pending: np.ndarray | None = None
 
     def _frames(self) -> np.ndarray:
         return render(np.stack([env.state() for env in self._envs]))
@@ -68,11 +69,20 @@ class MinAtarEnvs:
         self._lengths[:] = 0
         return self._frames()
 
-    def step(self, actions: np.ndarray) -> EnvStep:
+    def send(self, actions: np.ndarray) -> None:
+        """Store the actions; MinAtar steps in Python, so the work happens in ``recv``."""
+        if self._pending is not None:
+            raise RuntimeError(f"{self.game}: send() called twice without recv()")
+        self._pending = np.asarray(actions)
+
+    def recv(self) -> EnvStep:
+        if self._pending is None:
+            raise RuntimeError(f"{self.game}: recv() called without send()")
+        actions, self._pending = self._pending, None
         n = self.num_envs
         reward = np.zeros(n, np.float32)
         terminated = np.zeros(n, bool)
-        for i, (env, a) in enumerate(zip(self._envs, np.asarray(actions))):
+        for i, (env, a) in enumerate(zip(self._envs, actions)):
             reward[i], terminated[i] = env.act(int(self._actions[a]))
         self._returns += reward
         self._lengths += 1
@@ -88,6 +98,10 @@ class MinAtarEnvs:
         obs = self._frames() if episode_end.any() else final_obs
         return EnvStep(obs, reward, np.clip(reward, -1, 1), terminated, episode_end, truncated, final_obs,
                        episode_return, episode_length)
+
+    def step(self, actions: np.ndarray) -> EnvStep:
+        self.send(actions)
+        return self.recv()
 
     def close(self) -> None:
         pass

@@ -1,0 +1,133 @@
+"""On an accelerator nothing may wait on the device per simulation: count the host reads.
+
+A host read of a device value (``.item()``, ``bool(t)``, ``int(t)``, boolean-mask indexing) is a
+device sync on CUDA. On a CPU the same calls dispatch the same aten ops, so counting those ops in
+the accelerator code path (``host_driven`` off) checks the sync budget without a GPU.
+"""
+from __future__ import annotations
+
+import traceback
+
+import numpy as np
+import pytest
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+import unizero_mt.search.mcts as mcts
+from unizero_mt.config import Config, ModelConfig, SearchConfig, TasksConfig
+from unizero_mt.data.replay import TaskReplay, sample_balanced
+from unizero_mt.learn.learner import Learner
+from unizero_mt.model.context import Context
+from unizero_mt.model.world_model import WorldModel
+
+# Ops whose result the host must see before it can go on (data-dependent values or shapes).
+HOST_READS = {"_local_scalar_dense", "nonzero", "masked_select", "unique", "_unique2", "equal", "is_nonzero"}
+
+
+class HostReads(TorchDispatchMode):
+    """Counts host reads. AdamW's step counters are ignored: they live on the CPU on every device."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        name = func._schema.name.split("::")[-1]
+        if name in HOST_READS and not any("torch/optim" in f.filename for f in traceback.extract_stack()):
+            self.count += 1
+            self.ops.append(name)
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.fixture
+def accelerator_path(monkeypatch):
+    monkeypatch.setattr(mcts, "host_driven", lambda device: False)
+
+
+def small_model(actions: int = 6) -> WorldModel:
+    torch.manual_seed(0)
+    cfg = ModelConfig(latent_dim=32, nlayer=2, nhead=2, encoder_channels=8, encoder_res_blocks=1, head_hidden=32)
+    return WorldModel(cfg, num_tasks=2, num_actions=actions, horizon=8).eval()
+
+
+def search_reads(model: WorldModel, simulations: int) -> HostReads:
+    roots = 5
+    g = torch.Generator().manual_seed(0)
+    frames = torch.randint(0, 256, (roots, 3, 64, 64), dtype=torch.uint8, generator=g)
+    context = Context(torch.rand(roots, 3, 32, generator=g), torch.randint(0, 6, (roots, 3), generator=g),
+                      torch.tensor([0, 1, 2, 3, 3]))
+    legal = torch.ones(roots, 6, dtype=torch.bool)
+    legal[1, 4:] = False
+    task_ids = torch.tensor([0, 1, 0, 1, 1])
+    groups = model.task_groups(task_ids)  # built once per run by the actor, as its slots' tasks never change
+    with HostReads() as reads, torch.no_grad():
+        session, root, _ = model.start_search(frames, task_ids, context, simulations + 1, groups)
+        mcts.run_search(session, root, legal, SearchConfig(num_simulations=simulations), add_noise=True,
+                        greedy=False, generator=torch.Generator().manual_seed(0))
+    return reads
+
+
+def test_search_host_reads_do_not_grow_with_simulations(accelerator_path):
+    """Root step + search with the real model: one read (the legal-action check), none per simulation."""
+    model = small_model()
+    few, many = search_reads(model, 3), search_reads(model, 20)
+    assert many.count == few.count == 1, (few.ops, many.ops)
+
+
+def test_cpu_path_reads_the_tree_depth_once_per_simulation():
+    """The counter sees the reads the CPU path makes on purpose, so a zero above is not blindness."""
+    model = small_model()
+    assert search_reads(model, 20).count - search_reads(model, 3).count == 17
+
+
+def test_update_host_reads_do_not_grow_with_the_batch():
+    """No scalar reads in an update: loss, gradient norm and per-task terms leave in one ``.cpu()``
+    copy (the update's only sync on a GPU; on a CPU it dispatches nothing, so it is not counted)."""
+    tiny = ModelConfig(latent_dim=32, nlayer=1, nhead=2, encoder_channels=8, encoder_res_blocks=1, head_hidden=32)
+
+    def reads(windows_per_task: int) -> HostReads:
+        cfg = Config(tasks=TasksConfig(name="t", games=["Pong", "Boxing"]), model=tiny)
+        cfg.train.reanalyze_fraction = 0.0
+        torch.manual_seed(0)
+        model = WorldModel(tiny, num_tasks=2, num_actions=18, horizon=cfg.train.horizon)
+        learner = Learner(model, cfg, torch.ones(2, 18, dtype=torch.bool))
+        rng = np.random.default_rng(0)
+        replays = [TaskReplay(200, 2, 18, k) for k in range(2)]
+        for r in replays:
+            for _ in range(40):
+                r.add_step(rng.integers(0, 255, (2, 3, 64, 64), dtype=np.uint8), rng.integers(0, 18, 2),
+                           rng.random(2).astype(np.float32), np.zeros(2, np.float32), rng.random(2) < 0.05,
+                           np.full((2, 18), 1 / 18, np.float32), np.zeros(2, np.float32), np.zeros(2, bool),
+                           np.zeros((2, 3, 64, 64), np.uint8))
+        windows = sample_balanced(replays, windows_per_task, cfg.train.horizon + cfg.train.td_steps, rng)
+        with HostReads() as counter:
+            out = learner.update(windows, rng, torch.Generator().manual_seed(0))
+        assert not out["skipped"]
+        return counter
+
+    small, large = reads(1), reads(4)
+    assert small.count == large.count == 0, (small.ops, large.ops)
+
+
+def test_collect_step_reads_the_device_once_per_env_step(accelerator_path):
+    """A whole collection step on real envs: only the legal-action check; search results leave in one copy."""
+    from unizero_mt.collect import Actor, collect_step
+    from unizero_mt.hydra_app import compose
+    from unizero_mt.run_setup import build_model, legal_actions
+
+    cfg = compose(["tasks=atari2", "+experiment=smoke", "env.num_envs=2", "search.num_simulations=5",
+                   "train.device=cpu"])
+    legal = legal_actions(cfg, torch.device("cpu"))
+    torch.manual_seed(0)
+    actor = Actor(build_model(cfg, legal).eval(), cfg, legal, 2, training=True, seed=0)
+    replays = [TaskReplay(100, 2, legal.shape[1], k) for k in range(2)]
+    generator = torch.Generator().manual_seed(0)
+    collect_step(actor, replays, generator)  # the first step has empty contexts; count a later one too
+    counts = []
+    for _ in range(3):
+        with HostReads() as reads:
+            collect_step(actor, replays, generator)
+        counts.append(reads.count)
+    actor.close()
+    assert counts == [1, 1, 1], reads.ops
