@@ -39,3 +39,17 @@ def test_gpu_profile_code_path_runs_quick_on_cpu(tmp_path):
 def test_unknown_bench_is_a_usage_error():
     out = subprocess.run([sys.executable, "-m", "unizero_mt.bench", "nope"], capture_output=True, text=True)
     assert out.returncode == 2 and "usage" in out.stderr
+
+
+def test_gpu_profile_part_that_fails_is_reported_and_the_rest_runs(capsys):
+    from unizero_mt.bench.gpu import run_phase
+
+    failures: list[str] = []
+
+    def out_of_memory():
+        raise RuntimeError("CUDA out of memory (stand-in)")
+
+    assert run_phase("collect", out_of_memory, failures) is None
+    assert run_phase("train", lambda: {"updates_per_s": 2.0}, failures) == {"updates_per_s": 2.0}
+    assert failures == ["collect"]
+    assert "CUDA out of memory (stand-in)" in capsys.readouterr().err

@@ -12,6 +12,9 @@ on an H100-class GPU; ``--quick`` shrinks everything so the same code path can b
 from __future__ import annotations
 
 import argparse
+import time
+import traceback
+from typing import Callable
 
 from unizero_mt.bench.collect import measure_collect
 from unizero_mt.bench.common import add_common_args, report, setup
@@ -27,6 +30,20 @@ QUICK = ["tasks=atari2", "+experiment=smoke", "env.num_envs=2", "search.num_simu
 ENV_STEPS_PER_TASK = 400_000
 
 
+def run_phase(name: str, fn: Callable[[], dict], failures: list[str]) -> dict | None:
+    """Run one part of the profile; a failure (e.g. out of memory) is printed and the rest still runs."""
+    print(f"[{name}] starting", flush=True)
+    start = time.perf_counter()
+    try:
+        result = fn()
+    except Exception:  # one failed part must not lose the numbers of the others
+        traceback.print_exc()
+        failures.append(name)
+        return None
+    print(f"[{name}] done in {time.perf_counter() - start:.0f} s", flush=True)
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
@@ -39,27 +56,35 @@ def main() -> None:
     cfg = compose([*overrides, f"train.device={device}"])
     steps, updates = (2, 2) if args.quick else (args.collect_steps, args.updates)
     roots, sims = (8, 4) if args.quick else (64, 50)
-    trees = tree_overhead_both_ways(roots, 18, SearchConfig(num_simulations=sims), cfg.train.horizon - 1
-                                    - cfg.search.infer_context, 3, device)
-    collect = measure_collect(cfg, device, steps, warmup=2)
-    learn = measure_train(cfg, device, updates, warmup=2)
-    tasks = len(cfg.tasks.games)
-    collect_h = tasks * ENV_STEPS_PER_TASK / collect["env_steps_per_s"] / 3600
-    total_updates = cfg.train.replay_ratio * ENV_STEPS_PER_TASK
-    train_h = total_updates / learn["updates_per_s"] / 3600
-    numbers = {"collect_env_steps_per_s": collect["env_steps_per_s"],
-               "collect_peak_memory_mb": collect["peak_memory_mb"],
-               "tree_share_of_search": collect["tree_share_of_search"],
-               "updates_per_s": learn["updates_per_s"], "samples_per_s": learn["samples_per_s"],
-               "train_peak_memory_mb": learn["peak_memory_mb"],
-               "projected_collect_hours": collect_h, "projected_train_hours": train_h,
-               "projected_total_hours": collect_h + train_h}
-    numbers.update({f"collect_{k}": v for k, v in collect.items() if k.startswith("split_")})
-    numbers.update({f"train_{k}": v for k, v in learn.items() if k.startswith("split_")})
-    for way, t in trees.items():
+    max_depth = cfg.train.horizon - 1 - cfg.search.infer_context
+    failures: list[str] = []
+    trees = run_phase("tree", lambda: tree_overhead_both_ways(roots, 18, SearchConfig(num_simulations=sims),
+                                                              max_depth, 3, device), failures)
+    collect = run_phase("collect", lambda: measure_collect(cfg, device, steps, warmup=2), failures)
+    learn = run_phase("train", lambda: measure_train(cfg, device, updates, warmup=2), failures)
+
+    numbers: dict[str, float] = {}
+    if collect:
+        numbers.update({"collect_env_steps_per_s": collect["env_steps_per_s"],
+                        "collect_peak_memory_mb": collect["peak_memory_mb"],
+                        "tree_share_of_search": collect["tree_share_of_search"],
+                        "projected_collect_hours":
+                            len(cfg.tasks.games) * ENV_STEPS_PER_TASK / collect["env_steps_per_s"] / 3600})
+    if learn:
+        numbers.update({"updates_per_s": learn["updates_per_s"], "samples_per_s": learn["samples_per_s"],
+                        "train_peak_memory_mb": learn["peak_memory_mb"],
+                        "projected_train_hours":
+                            cfg.train.replay_ratio * ENV_STEPS_PER_TASK / learn["updates_per_s"] / 3600})
+    if collect and learn:
+        numbers["projected_total_hours"] = numbers["projected_collect_hours"] + numbers["projected_train_hours"]
+    for prefix, part in (("collect_", collect), ("train_", learn)):
+        numbers.update({prefix + k: v for k, v in (part or {}).items() if k.startswith("split_")})
+    for way, t in (trees or {}).items():
         numbers.update({f"tree_{way}_us_per_sim": t["us_per_sim"], f"tree_{way}_kernels_per_sim": t["kernels_per_sim"]})
     report("gpu profile", {"overrides": overrides, "env_steps_per_task": ENV_STEPS_PER_TASK,
-                           "replay_ratio": cfg.train.replay_ratio}, numbers, args, device)
+                           "replay_ratio": cfg.train.replay_ratio, "failed": failures}, numbers, args, device)
+    if failures:
+        raise SystemExit(f"gpu profile: failed parts: {', '.join(failures)} (tracebacks above)")
 
 
 if __name__ == "__main__":
