@@ -9,11 +9,9 @@ synchronizes the device around every stage (``split_pass_slowdown`` is its extra
 """
 from __future__ import annotations
 
-import time
-
 import torch
 
-from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory, sync
+from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory, seconds_for
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
@@ -34,20 +32,15 @@ def measure_collect(cfg: Config, device: torch.device, steps: int, warmup: int) 
     print(f"collect: {len(actor.games)} tasks x {cfg.env.num_envs} envs, {cfg.search.num_simulations} simulations, "
           f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}, "
           f"bf16={actor.bf16}", flush=True)
-    for _ in range(warmup):
+    def step() -> None:
         collect_step(actor, replays, generator)
+
+    seconds_for(step, warmup, device)
     reset_peak_memory(device)
-    start = time.perf_counter()  # throughput first, without the split's device syncs
-    for _ in range(steps):
-        collect_step(actor, replays, generator)
-    sync(device)
-    elapsed = time.perf_counter() - start
+    elapsed = seconds_for(step, steps, device)  # throughput first, without the split's device syncs
     timer = StageTimer(device)
     actor.timer = timer
-    start = time.perf_counter()
-    for _ in range(steps):
-        collect_step(actor, replays, generator)
-    timed = time.perf_counter() - start
+    timed = seconds_for(step, steps, device)
     actor.close()
     split = {k: v / steps for k, v in timer.totals.items()}
     split["search_tree"] = split.pop("search") - split["search_model"]

@@ -5,6 +5,7 @@ import argparse
 import json
 import os
 import platform
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -39,6 +40,16 @@ def cpu_name() -> str:
 def sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+
+
+def seconds_for(step: Callable[[], object], count: int, device: torch.device) -> float:
+    """Wall seconds of ``count`` calls of ``step``, waiting for the device's queued work at the end."""
+    sync(device)
+    start = time.perf_counter()
+    for _ in range(count):
+        step()
+    sync(device)
+    return time.perf_counter() - start
 
 
 def device_facts(device: torch.device) -> dict[str, Any]:

@@ -8,16 +8,14 @@ timed first with no stage timer, the split in a second pass (``split_pass_slowdo
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 
-from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory, sync
+from unizero_mt.bench.common import bench_main, peak_memory_mb, reset_peak_memory, seconds_for
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner
-from unizero_mt.profiling import StageTimer
+from unizero_mt.profiling import StageTimer, stage
 from unizero_mt.run_setup import build_model, legal_actions
 
 REFERENCE = ["tasks=atari2", "model=single", "train.task_batch_size=32", "train.reanalyze_fraction=0"]
@@ -48,22 +46,18 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     print(f"train: {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
           f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}, "
           f"bf16={learner.bf16}", flush=True)
-    for _ in range(warmup):
-        learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
-    reset_peak_memory(device)
-    start = time.perf_counter()  # throughput first, without the split's device syncs
-    for _ in range(updates):
-        learner.update(sample_balanced(replays, cfg.train.task_batch_size, window, rng), rng, generator)
-    sync(device)
-    elapsed = time.perf_counter() - start
-    timer = StageTimer(device)
-    learner.timer = timer
-    start = time.perf_counter()
-    for _ in range(updates):
-        with timer("sample"):
+    timer: StageTimer | None = None
+
+    def update() -> None:
+        with stage(timer, "sample"):
             windows = sample_balanced(replays, cfg.train.task_batch_size, window, rng)
         learner.update(windows, rng, generator)
-    timed = time.perf_counter() - start
+
+    seconds_for(update, warmup, device)
+    reset_peak_memory(device)
+    elapsed = seconds_for(update, updates, device)  # throughput first, without the split's device syncs
+    timer = learner.timer = StageTimer(device)
+    timed = seconds_for(update, updates, device)
     numbers = {"updates_per_s": updates / elapsed, "samples_per_s": updates * batch / elapsed,
                "seconds_per_update": elapsed / updates, "peak_memory_mb": peak_memory_mb(device),
                "split_pass_slowdown": timed / elapsed}
