@@ -5,17 +5,18 @@ Each simulation descends all trees at once (``tree.select``), makes exactly one
 over roots.
 
 Where the tree lives: on the model's device, as torch tensors. Latents and KV never leave the model
-and nothing crosses to the host per simulation on an accelerator (the selection loop runs a fixed
-min(k, max_depth) depth steps at simulation k, masked per root, so no step waits on the device).
-On an accelerator, selection also scores every node once per simulation and descends by
-gathers, cutting kernel launches. On a CPU device, where reading a number costs nothing and
-arithmetic dominates, the exact tree depth is read once per simulation to skip depth steps no
-root needs, and only the path's nodes are scored (``host_driven``). Measured on one CPU thread (64 roots x 18 actions x
-50 simulations, depth cap 5): this tree costs about 0.75 ms per simulation, about 1% of a full
-search with the nlayer-2 world model (about 3.3 s); the same algorithm in numpy on the host costs
-about 0.4 ms. That saving is too small to matter on a CPU, and on an accelerator a host tree would
-pull every evaluation (reward, value, A logits per root) to the host and push node ids back each
-simulation, a device sync per simulation that also stops the model's kernels from queueing ahead.
+and nothing crosses to the host per simulation on an accelerator: the selection loop runs a fixed
+min(k, max_depth) depth steps at simulation k, masked per root, so no step waits on the device,
+and PUCT scores every node once per simulation so that each depth step is one gather (115 kernel
+launches per simulation instead of 188 at 64 roots x 18 actions). On a CPU, where reading a
+number costs nothing and arithmetic dominates, the exact tree depth is read once per simulation
+to skip depth steps no root needs, and only the path's nodes are scored (``host_driven``).
+Measured on one CPU thread (64 roots x 18 actions x 50 simulations, depth cap 5): this tree costs
+about 0.68 ms per simulation, about 1% of a full search with the nlayer-2 world model (about
+3.3 s); the same algorithm in numpy on the host costs about 0.4 ms. That saving is too small to
+matter on a CPU, and on an accelerator a host tree would pull every evaluation (reward, value,
+A logits per root) to the host and push node ids back each simulation, a device sync per
+simulation that also stops the model's kernels from queueing ahead.
 
 Depth cap: a simulation that reaches an expanded node at ``session.max_depth`` creates no node
 and backs up that node's stored value again. ``expand`` is still called once per simulation for
