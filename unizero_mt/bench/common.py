@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:
@@ -40,6 +41,20 @@ def cpu_name() -> str:
 def sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+
+
+class OpCounter(TorchDispatchMode):
+    """Counts dispatched aten ops, and those that are not views (kernel launches on a GPU)."""
+
+    def __init__(self):
+        super().__init__()
+        self.ops = 0
+        self.kernels = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops += 1
+        self.kernels += not func.is_view
+        return func(*args, **(kwargs or {}))
 
 
 def seconds_for(step: Callable[[], object], count: int, device: torch.device) -> float:

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import torch
 
-from unizero_mt.bench.common import cpu_name, peak_memory_mb, reset_peak_memory, sync
+from unizero_mt.bench.common import OpCounter, cpu_name, peak_memory_mb, reset_peak_memory, sync
 from unizero_mt.config import ModelConfig
 from unizero_mt.model import Context, WorldModel
 
@@ -97,7 +97,11 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
     for _ in range(args.warmup):
         search()
     runs = [search() for _ in range(args.iters)]
-    return {"roots": roots, "context": capacity, "sims": args.sims,
+    with torch.no_grad(), amp():
+        session, _, _ = model.start_search(frames, tasks, context, num_nodes=args.sims + 1)
+        with OpCounter() as counter:
+            session.expand(*tree[0])
+    return {"roots": roots, "context": capacity, "sims": args.sims, "expand_kernels": counter.kernels,
             "root_step_ms": 1e3 * sum(r[0] for r in runs) / len(runs),
             "expand_ms": 1e3 * sum(r[1] for r in runs) / len(runs),
             "peak_memory_mb": peak_memory_mb(device)}
@@ -166,7 +170,7 @@ def main() -> None:
         se = bench_search(model, args, device, amp)
         print(f"nlayer {nlayer:2d} search: {se['roots']} roots, context {se['context']}: root step "
               f"{se['root_step_ms']:.1f} ms, expand {se['expand_ms']:.2f} ms/call "
-              f"({se['sims']} sims), peak {se['peak_memory_mb']:.0f} MB")
+              f"({se['sims']} sims, {se['expand_kernels']} kernels per call), peak {se['peak_memory_mb']:.0f} MB")
         results["train"][nlayer], results["search"][nlayer] = tr, se
         del model
 

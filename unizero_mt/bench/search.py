@@ -16,9 +16,8 @@ import time
 
 import torch
 from torch import Tensor
-from torch.utils._python_dispatch import TorchDispatchMode
 
-from unizero_mt.bench.common import sync
+from unizero_mt.bench.common import OpCounter, sync
 from unizero_mt.config import ModelConfig, SearchConfig
 from unizero_mt.profiling import StageTimer, TimedSession
 from unizero_mt.search.interface import NodeEval, SearchSession
@@ -44,20 +43,6 @@ class TableSession:
         self.calls += 1
         k = self.calls
         return NodeEval(self.reward[k], self.logits[k], self.value[k])
-
-
-class OpCounter(TorchDispatchMode):
-    """Counts dispatched aten ops, and those that are not views (kernel launches on a GPU)."""
-
-    def __init__(self):
-        super().__init__()
-        self.ops = 0
-        self.kernels = 0
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        self.ops += 1
-        self.kernels += not func.is_view
-        return func(*args, **(kwargs or {}))
 
 
 def _search(session: SearchSession, root: NodeEval, legal: Tensor, cfg: SearchConfig, seed: int,
