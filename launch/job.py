@@ -17,6 +17,8 @@ from typing import Any
 
 import submitit
 
+from unizero_mt.metrics import write_json_atomic
+
 LAUNCH_FILE = "launch.json"
 LIVE_STATES = ("running", "requeued")
 
@@ -34,14 +36,6 @@ def read_json(path: Path) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write atomically, so a reader never sees a partial file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
 def env_steps_reached(run_dir: Path) -> int:
     """The smallest per-task env-step count in run.json (0 before training starts)."""
     steps = read_json(run_dir / "run.json").get("env_steps") or {}
@@ -55,7 +49,7 @@ def record_event(run_dir: Path, state: str, **fields: Any) -> None:
     event = {"time": now(), "state": state, "env_steps": env_steps_reached(run_dir), **fields}
     data.update({k: v for k, v in event.items() if k != "time"}, updated=event["time"])
     data.setdefault("events", []).append(event)
-    write_json(path, data)
+    write_json_atomic(path, data)
 
 
 def _job_id() -> str | None:
@@ -83,19 +77,17 @@ class TrainJob(submitit.helpers.Checkpointable):
     def __call__(self) -> dict:
         """Train to completion; torch is imported here so the thread count is set before it starts."""
         run_dir = Path(self.run_dir)
+        overrides = list(self.overrides)
         if self.torch_threads:
             os.environ["OMP_NUM_THREADS"] = str(self.torch_threads)
-        import torch
-
+            overrides.append(f"train.cpu_threads={self.torch_threads}")  # train() sets torch's count from it
         from unizero_mt.hydra_app import compose
         from unizero_mt.train import train
 
-        if self.torch_threads:
-            torch.set_num_threads(self.torch_threads)
         record_event(run_dir, "running", job_id=_job_id(), pid=os.getpid(), requeues=self.requeues,
                      max_requeues=self.max_requeues)
         try:
-            summary = train(compose(self.overrides), run_dir)
+            summary = train(compose(overrides), run_dir)
         except KeyboardInterrupt:
             record_event(run_dir, "cancelled")
             raise

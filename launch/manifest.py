@@ -9,7 +9,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from launch.job import now, read_json, write_json
+from launch.job import now, read_json
+from unizero_mt.metrics import write_json_atomic
 
 MANIFEST_FILE = "manifest.json"
 RUNS_DIR = "runs"
@@ -71,4 +72,4 @@ class Manifest:
     def save(self) -> None:
         data = {"created": self.created, "updated": now(), "command": self.command, "args": self.args,
                 "jobs": [asdict(j) for j in sorted(self.jobs.values(), key=lambda j: (j.nlayer, j.seed))]}
-        write_json(self.path, data)
+        write_json_atomic(self.path, data)

@@ -2,9 +2,9 @@
 
 Every rank holds the whole model and collects, buffers and trains on its own tasks only. After
 each backward pass the gradients are summed over ranks; a shared parameter is then divided by the
-world size (every rank holds gradient for it), while a per-task head slice is divided by the
-number of ranks that own that task (one, with tasks partitioned), so each parameter is averaged
-over the ranks that hold gradient for it. Identical gradients give identical weights everywhere.
+world size (every rank holds gradient for it), while a per-task head slice keeps the sum: tasks
+are partitioned, so only its owner rank holds gradient for it. Identical gradients give identical
+weights everywhere.
 """
 from __future__ import annotations
 
@@ -61,12 +61,11 @@ def split_tasks(num_tasks: int, ctx: Dist) -> list[int]:
 class GradientAverager:
     """Sum gradients over ranks, then divide each parameter by the ranks that hold gradient for it."""
 
-    def __init__(self, model: nn.Module, per_task: set[str], owners: torch.Tensor, ctx: Dist):
+    def __init__(self, model: nn.Module, per_task: set[str], ctx: Dist):
         self.ctx = ctx
         self.params = [p for p in model.parameters() if p.requires_grad]
         names = {id(p): n for n, p in model.named_parameters()}
         self.is_head = [names[id(p)] in per_task for p in self.params]
-        self.owners = owners.clamp(min=1).float()  # [T] ranks holding each task
 
     def __call__(self) -> None:
         grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in self.params]
@@ -77,11 +76,7 @@ class GradientAverager:
             n = g.numel()
             summed = flat[offset:offset + n].view_as(g)
             offset += n
-            if head:
-                scale = self.owners.view(-1, *([1] * (g.dim() - 1))).to(g.dtype)
-                p.grad = summed / scale
-            else:
-                p.grad = summed / self.ctx.world
+            p.grad = summed if head else summed / self.ctx.world
 
 
 def gather_objects(obj: Any, ctx: Dist) -> list[Any]:

@@ -14,6 +14,8 @@ TRAIN_COLUMNS = ["update", "env_steps", "task", "loss_total", "loss_latent", "lo
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write via a temporary file and a rename, so a reader never sees a partial file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(obj, indent=2, default=str))
     os.replace(tmp, path)

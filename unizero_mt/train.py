@@ -9,6 +9,7 @@ and evaluate/checkpoint on schedule. Rerunning in the same run folder resumes.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import sys
 import time
@@ -82,8 +83,6 @@ class RunRecord:
         }
 
     def _read(self) -> dict:
-        import json
-
         return json.loads(self.path.read_text()) if self.path.exists() else {}
 
     def update(self, **fields) -> None:
@@ -145,10 +144,9 @@ def train(cfg: Config, run_dir: Path) -> dict:
 
     legal = legal_actions(cfg, device)
     model = build_model(cfg, legal)
-    owners = torch.ones(len(all_games), device=device)
-    sync = GradientAverager(model, _per_task_params(model), owners, ctx) if ctx.enabled else None
+    sync = GradientAverager(model, _per_task_params(model), ctx) if ctx.enabled else None
     learner = Learner(model, cfg, legal, own_tasks=own, grad_sync=sync)
-    params = sum(p.numel() for p in model.parameters())
+    params = model.num_parameters()["total"]
     replays = [TaskReplay(tc.buffer_capacity, cfg.env.num_envs, legal.shape[1], k) for k in own]
     ram_gb = sum(r.nbytes for r in replays) / 2**30
     log = print if ctx.is_main else (lambda *a, **k: None)

@@ -63,11 +63,6 @@ class TaskReplay:
         self.written = np.zeros(num_slots, dtype=np.int64)  # rows ever written per slot
         self.episode_counter = np.zeros(num_slots, dtype=np.int64)
 
-    @staticmethod
-    def bytes_needed(capacity: int, num_actions: int) -> int:
-        per_row = int(np.prod(FRAME_SHAPE)) + 8 + 4 + 4 + 1 + 1 + 8 + 4 * num_actions + 4
-        return capacity * per_row
-
     @property
     def nbytes(self) -> int:
         return sum(a.nbytes for a in self._arrays().values())

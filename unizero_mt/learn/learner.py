@@ -116,7 +116,7 @@ class Learner:
                 reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),
                 policy_logits=out.policy_logits, policy_target=policy_target,
                 value_logits=out.value_logits, value_target=support.two_hot(values),
-                step_mask=masks.step, latent_mask=masks.latent, value_mask=masks.value & value_mask,
+                step_mask=masks.step, latent_mask=masks.latent, value_mask=value_mask,
                 legal=self.legal[w.task_ids], task_ids=w.task_ids)
             _, terms = unizero_loss(inputs, self.coef, self.num_tasks)
             loss = terms["total"][self.own_tasks].mean()

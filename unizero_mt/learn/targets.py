@@ -10,14 +10,13 @@ import torch
 class StepMasks:
     step: torch.Tensor  # [B, H] bool, step k is a real action of the window's first episode
     latent: torch.Tensor  # [B, H] bool, the next frame o_{k+1} exists in that episode
-    value: torch.Tensor  # [B, H] bool, the n-step target is defined
 
 
 def step_masks(has_action: torch.Tensor, same_episode: torch.Tensor, horizon: int) -> StepMasks:
     """Masks for the H training steps of windows with rows [B, W]."""
     valid = has_action & same_episode
     step = valid[:, :horizon]
-    return StepMasks(step=step, latent=step & same_episode[:, 1:horizon + 1], value=step.clone())
+    return StepMasks(step=step, latent=step & same_episode[:, 1:horizon + 1])
 
 
 def n_step_value_targets(rewards: torch.Tensor, terminal: torch.Tensor, has_action: torch.Tensor,
