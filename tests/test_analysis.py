@@ -178,8 +178,6 @@ def test_load_sweep_gives_tidy_frames(loaded: runs.Runs) -> None:
     assert len(ev) == len(loaded.runs) * len(GAMES8) * len(STEPS)
     assert set(ev["task"]) == set(GAMES8)
     assert dict(zip(ev["nlayer"], ev["params"])) == PARAMS
-    expected = [human_normalized_score(t, r) for t, r in zip(ev["task"], ev["return"])]
-    np.testing.assert_allclose(ev["normalized_score"], expected)
     assert list(loaded.manifests.values())[0]["name"] == "synthetic"
 
 
@@ -211,7 +209,9 @@ def test_loader_falls_back_on_config_and_fills_scores(tmp_path: Path) -> None:
     ev.to_csv(run_dir / "metrics" / "eval.csv", index=False)
     loaded = runs.load_runs(run_dir)
     assert loaded.runs.loc[0, ["run", "nlayer", "seed"]].tolist() == ["r", 8, 3]
-    assert loaded.eval["normalized_score"].notna().all()
+    ev = loaded.eval
+    expected = [human_normalized_score(t, r) for t, r in zip(ev["task"], ev["return"])]
+    np.testing.assert_allclose(ev["normalized_score"], expected)  # filled in from the returns
 
 
 def _broken(tmp_path: Path, tag: str) -> Path:

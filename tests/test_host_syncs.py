@@ -14,11 +14,14 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 import unizero_mt.search.mcts as mcts
-from unizero_mt.config import Config, ModelConfig, SearchConfig, TasksConfig
-from unizero_mt.data.replay import TaskReplay, sample_balanced
-from unizero_mt.learn.learner import Learner
+from unizero_mt.config import SearchConfig
+from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import Context
 from unizero_mt.model.world_model import WorldModel
+
+from test_learner import make as make_learner  # the tests' own builders
+from test_learner import windows as learner_windows
+from test_model import make_model
 
 # Ops whose result the host must see before it can go on (data-dependent values or shapes).
 HOST_READS = {"_local_scalar_dense", "nonzero", "masked_select", "unique", "_unique2", "equal", "is_nonzero"}
@@ -45,12 +48,6 @@ def accelerator_path(monkeypatch):
     monkeypatch.setattr(mcts, "host_driven", lambda device: False)
 
 
-def small_model(actions: int = 6) -> WorldModel:
-    torch.manual_seed(0)
-    cfg = ModelConfig(latent_dim=32, nlayer=2, nhead=2, encoder_channels=8, encoder_res_blocks=1, head_hidden=32)
-    return WorldModel(cfg, num_tasks=2, num_actions=actions, horizon=8).eval()
-
-
 def search_reads(model: WorldModel, simulations: int) -> HostReads:
     roots = 5
     g = torch.Generator().manual_seed(0)
@@ -70,39 +67,25 @@ def search_reads(model: WorldModel, simulations: int) -> HostReads:
 
 def test_search_host_reads_do_not_grow_with_simulations(accelerator_path):
     """Root step + search with the real model: one read (the legal-action check), none per simulation."""
-    model = small_model()
+    model = make_model()
     few, many = search_reads(model, 3), search_reads(model, 20)
     assert many.count == few.count == 1, (few.ops, many.ops)
 
 
 def test_cpu_path_reads_the_tree_depth_once_per_simulation():
     """The counter sees the reads the CPU path makes on purpose, so a zero above is not blindness."""
-    model = small_model()
+    model = make_model()
     assert search_reads(model, 20).count - search_reads(model, 3).count == 17
 
 
 def test_update_host_reads_do_not_grow_with_the_batch():
     """No scalar reads in an update: loss, gradient norm and per-task terms leave in one ``.cpu()``
     copy (the update's only sync on a GPU; on a CPU it dispatches nothing, so it is not counted)."""
-    tiny = ModelConfig(latent_dim=32, nlayer=1, nhead=2, encoder_channels=8, encoder_res_blocks=1, head_hidden=32)
-
     def reads(windows_per_task: int) -> HostReads:
-        cfg = Config(tasks=TasksConfig(name="t", games=["Pong", "Boxing"]), model=tiny)
-        cfg.train.reanalyze_fraction = 0.0
-        torch.manual_seed(0)
-        model = WorldModel(tiny, num_tasks=2, num_actions=18, horizon=cfg.train.horizon)
-        learner = Learner(model, cfg, torch.ones(2, 18, dtype=torch.bool))
-        rng = np.random.default_rng(0)
-        replays = [TaskReplay(200, 2, 18, k) for k in range(2)]
-        for r in replays:
-            for _ in range(40):
-                r.add_step(rng.integers(0, 255, (2, 3, 64, 64), dtype=np.uint8), rng.integers(0, 18, 2),
-                           rng.random(2).astype(np.float32), np.zeros(2, np.float32), rng.random(2) < 0.05,
-                           np.full((2, 18), 1 / 18, np.float32), np.zeros(2, np.float32), np.zeros(2, bool),
-                           np.zeros((2, 3, 64, 64), np.uint8))
-        windows = sample_balanced(replays, windows_per_task, cfg.train.horizon + cfg.train.td_steps, rng)
+        cfg, _, learner = make_learner()
+        batch = learner_windows(cfg, per_task=windows_per_task)
         with HostReads() as counter:
-            out = learner.update(windows, rng, torch.Generator().manual_seed(0))
+            out = learner.update(batch, np.random.default_rng(0), torch.Generator().manual_seed(0))
         assert not out["skipped"]
         return counter
 

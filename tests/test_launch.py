@@ -93,10 +93,8 @@ def test_local_sweep_runs_every_job_and_status_shows_them_done(tmp_path):
     again = run_module("launch.sweep", *args)
     assert again.returncode == 0 and again.stdout.count("already done, skipped") == 2
 
-    try:
-        from analysis.runs import load_runs
-    except ImportError as err:
-        pytest.skip(f"analysis.runs is not importable ({err}); the sweep itself passed")
+    from analysis.runs import load_runs
+
     loaded = load_runs(sweep_dir)
     assert sorted(loaded.runs.run) == ["nl1_s0", "nl2_s0"] and set(loaded.eval.task) == {"Pong", "Boxing"}
 
@@ -165,6 +163,7 @@ def test_preempted_slurm_job_checkpoints_requeues_and_resumes(tmp_path, fake_slu
     assert f"[resume] step_{saved:09d}" in second.stdout
     info = read(run_dir / "run.json")
     assert info["status"] == "done" and info["env_steps"] == {"Pong": 300, "Boxing": 300}
+    assert "cpu_threads: 1\n" in (run_dir / "config.yaml").read_text()  # --cpus-per-job reached train()
     launch = read(run_dir / "launch.json")
     assert launch["state"] == "done" and launch["requeues"] == 1
     assert [e["state"] for e in launch["events"]] == ["running", "requeued", "running", "done"]

@@ -7,7 +7,8 @@ import torch
 
 from unizero_mt.config import Config, ModelConfig, TargetUpdate, TasksConfig
 from unizero_mt.data.replay import TaskReplay, sample_balanced
-from unizero_mt.learn.learner import Learner, updates_due
+from unizero_mt.learn.learner import Learner, to_device, updates_due
+from unizero_mt.learn.reanalyze import reanalyze_policies
 from unizero_mt.model.world_model import WorldModel
 
 TINY = ModelConfig(latent_dim=32, nlayer=1, nhead=2, encoder_channels=8, head_hidden=32)
@@ -25,7 +26,7 @@ def make(target: TargetUpdate = TargetUpdate.soft, reanalyze: float = 0.0):
     return cfg, model, Learner(model, cfg, legal)
 
 
-def windows(cfg, seed=0, reward=None):
+def windows(cfg, seed=0, reward=None, per_task=3):
     rng = np.random.default_rng(seed)
     replays = [TaskReplay(200, 2, 18, k) for k in range(2)]
     for r in replays:
@@ -34,7 +35,7 @@ def windows(cfg, seed=0, reward=None):
                        np.full(2, 1.0 if reward is None else reward, np.float32), np.zeros(2, np.float32),
                        np.zeros(2, bool), np.full((2, 18), 1 / 18, np.float32), np.zeros(2, np.float32),
                        np.zeros(2, bool), np.zeros((2, 3, 64, 64), np.uint8))
-    return sample_balanced(replays, 3, cfg.train.horizon + cfg.train.td_steps, rng)
+    return sample_balanced(replays, per_task, cfg.train.horizon + cfg.train.td_steps, rng)
 
 
 def params(module):
@@ -73,10 +74,30 @@ def test_non_finite_loss_skips_the_update_and_the_next_one_proceeds():
     assert np.isfinite(out["loss"]) and out["terms"]["total"].shape == (2,)
 
 
-def test_reanalyze_runs_a_fresh_search_for_chosen_windows():
+def test_reanalyze_replaces_the_chosen_windows_policy_targets_with_a_fresh_search():
     cfg, model, learner = make(reanalyze=1.0)
-    out = learner.update(windows(cfg), np.random.default_rng(0), torch.Generator())
-    assert not out["skipped"]
+    model.train()
+    w = to_device(windows(cfg), torch.device("cpu"))
+    stored = w.policy[:, :cfg.train.horizon]  # 1/18 everywhere
+    chosen = torch.tensor([1, 4])
+    new = reanalyze_policies(model, w, chosen, stored, learner.legal, cfg, torch.Generator().manual_seed(0))
+    others = [i for i in range(len(stored)) if i not in chosen.tolist()]
+    assert torch.equal(new[others], stored[others])
+    visits = new[chosen] * cfg.search.num_simulations  # visit counts of a 3-simulation search
+    torch.testing.assert_close(visits, visits.round(), rtol=0, atol=1e-5)
+    torch.testing.assert_close(visits.sum(-1), torch.full(visits.shape[:2], 3.0))
+    assert model.training  # the caller's mode is restored
+
+
+def test_update_trains_on_reanalyzed_targets_when_asked():
+    """The policy head starts at uniform logits (same loss for any target), so compare the gradient step."""
+    policy_head = {}
+    for fraction in (0.0, 1.0):
+        cfg, model, learner = make(reanalyze=fraction)
+        out = learner.update(windows(cfg), np.random.default_rng(0), torch.Generator().manual_seed(0))
+        assert not out["skipped"]
+        policy_head[fraction] = params(model.decision_head)
+    assert not torch.allclose(policy_head[0.0], policy_head[1.0])
 
 
 @pytest.mark.parametrize("steps, warmup, ratio, done, owed", [

@@ -145,9 +145,11 @@ def test_shared_heads_ignore_the_task_id():
 
 
 def test_parameter_counts():
-    n = make_model().num_parameters()
-    assert n["total"] == sum(p.numel() for p in make_model().parameters())
-    assert n["shared"] == n["encoder"] + n["backbone"] and n["heads"] == T * n["heads_per_task"]
+    model = make_model()
+    n = model.num_parameters()
+    assert n["total"] == sum(p.numel() for p in model.parameters())
+    one_task = WorldModel(small_cfg(), 1, A, H).num_parameters()
+    assert n["shared"] == one_task["shared"] and n["heads"] == T * one_task["heads"]
     deeper = WorldModel(small_cfg(nlayer=3), T, A, H).num_parameters()
     assert deeper["backbone"] - n["backbone"] == 12 * D * D + 13 * D  # one block
     assert deeper["heads"] == n["heads"] and deeper["encoder"] == n["encoder"]

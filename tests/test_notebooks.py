@@ -8,6 +8,7 @@ from pathlib import Path
 
 import nbformat
 import numpy as np
+import pandas as pd
 import pytest
 from nbclient import NotebookClient
 from test_analysis import GAMES8, write_sweep
@@ -48,8 +49,8 @@ def test_scaling_notebook_on_a_real_smoke_sweep(smoke_sweep: Path, tmp_path: Pat
     execute("scaling.ipynb")
     for stem in ("curves_per_game", "curves_aggregate", "scaling"):
         assert (out / f"{stem}.png").stat().st_size > 0
-    table = (out / "scaling.csv").read_text()
-    assert table.count("\n") >= 3, table  # header + a row per metric and model size
+    table = pd.read_csv(out / "scaling.csv")
+    assert len(table) == 3 * 2 and set(table["nlayer"]) == {1, 2}, table  # a row per metric and model size
 
 
 def test_tsne_notebook_on_a_real_run(smoke_sweep: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

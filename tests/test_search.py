@@ -248,14 +248,15 @@ def test_float32_model():
     assert out.q_values[0, 0].item() == pytest.approx(2.75)
 
 
-def test_depth_cap_respected():
-    """Long searches with tight caps: the fake session asserts no parent sits at max_depth."""
+def test_depth_cap_respected_and_reached():
+    """Long searches with tight caps: the fake session asserts no parent sits at max_depth, and
+    the trees do grow down to the cap."""
     for seed, max_depth in [(1, 1), (2, 2), (3, 3)]:
         keys, legal, _, _, evaluate = random_case(seed, num_roots=4)
         cfg = SearchConfig(num_simulations=50)
         out, session = run(evaluate, keys, legal, cfg, max_depth)
         depth = max(len(p) for paths in session.paths for p in paths.values())
-        assert depth <= max_depth and (out.visit_counts.sum(1) == 50).all()
+        assert depth == max_depth and (out.visit_counts.sum(1) == 50).all()
 
 
 def test_min_max_normalization():

@@ -74,12 +74,15 @@ def _inputs(num_tasks=2, b_per_task=2, h=3, a=4, k=5, d=6, seed=0):
     def dist(*shape):
         return torch.softmax(rand(*shape), -1)
 
-    mask = torch.ones(b, h, dtype=torch.bool)
-    mask[0, 2] = False
+    step = torch.ones(b, h, dtype=torch.bool)
+    step[0, 2] = False
+    latent, value = step.clone(), step.clone()  # three different masks, so a mix-up shows
+    latent[1, 1] = False
+    value[0, 0] = value[b - 1, 1] = False
     return LossInputs(next_latents=rand(b, h, d), target_latents=rand(b, h, d), reward_logits=rand(b, h, k),
                       reward_target=dist(b, h, k), policy_logits=rand(b, h, a), policy_target=dist(b, h, a),
-                      value_logits=rand(b, h, k), value_target=dist(b, h, k), step_mask=mask, latent_mask=mask,
-                      value_mask=mask, legal=torch.ones(b, a, dtype=torch.bool),
+                      value_logits=rand(b, h, k), value_target=dist(b, h, k), step_mask=step, latent_mask=latent,
+                      value_mask=value, legal=torch.ones(b, a, dtype=torch.bool),
                       task_ids=torch.arange(num_tasks).repeat_interleave(b_per_task))
 
 
@@ -89,22 +92,27 @@ def test_loss_equals_hand_computation():
     total, terms = unizero_loss(x, coef, 2)
     per_task = []
     for t in range(2):
-        cells = [(i, j) for i in range(4) for j in range(3) if x.task_ids[i] == t and x.step_mask[i, j]]
-        def mean(f):
+        def mean(f, mask, t=t):
+            cells = [(i, j) for i in range(4) for j in range(3) if x.task_ids[i] == t and mask[i, j]]
             return sum(f(i, j) for i, j in cells) / len(cells)
 
-        def ce(target, logits):
-            return mean(lambda i, j: -(target[i, j] * F.log_softmax(logits[i, j], -1)).sum())
+        def ce(target, logits, mask):
+            return mean(lambda i, j: -(target[i, j] * F.log_softmax(logits[i, j], -1)).sum(), mask)
 
-        latent = mean(lambda i, j: ((x.next_latents[i, j] - x.target_latents[i, j]) ** 2).mean())
-        reward = ce(x.reward_target, x.reward_logits)
-        policy = ce(x.policy_target, x.policy_logits)
-        value = ce(x.value_target, x.value_logits)
-        p = [torch.softmax(x.policy_logits[i, j], -1) for i, j in cells]
-        entropy = sum(-(q * q.log()).sum() for q in p) / len(cells)
+        latent = mean(lambda i, j: ((x.next_latents[i, j] - x.target_latents[i, j]) ** 2).mean(), x.latent_mask)
+        reward = ce(x.reward_target, x.reward_logits, x.step_mask)
+        policy = ce(x.policy_target, x.policy_logits, x.step_mask)
+        value = ce(x.value_target, x.value_logits, x.value_mask)
+
+        def entropy_at(i, j):
+            q = torch.softmax(x.policy_logits[i, j], -1)
+            return -(q * q.log()).sum()
+
+        entropy = mean(entropy_at, x.step_mask)
         per_task.append(10 * latent + reward + policy + 0.5 * value - 1e-4 * entropy)
-        assert terms["latent"][t].item() == pytest.approx(latent.item(), rel=1e-5)
-        assert terms["entropy"][t].item() == pytest.approx(entropy.item(), rel=1e-5)
+        for name, expected in (("latent", latent), ("reward", reward), ("policy", policy), ("value", value),
+                               ("entropy", entropy)):
+            assert terms[name][t].item() == pytest.approx(expected.item(), rel=1e-5), name
     assert terms["total"].tolist() == pytest.approx([v.item() for v in per_task], rel=1e-5)
     assert total.item() == pytest.approx(sum(v.item() for v in per_task) / 2, rel=1e-5)
 
@@ -123,9 +131,17 @@ def test_multitask_loss_is_mean_of_single_task_losses():
     assert terms["total"].tolist() == pytest.approx(singles, rel=1e-5)
 
 
-def test_illegal_actions_get_no_probability_in_entropy():
+def test_illegal_actions_get_no_probability_in_policy_and_entropy():
     x = _inputs()
     x.legal[:, 3] = False
     x.policy_target[..., 3] = 0
+    x.policy_target = x.policy_target / x.policy_target.sum(-1, keepdim=True)
     _, terms = unizero_loss(x, PAPER, 2)
+    log_p = F.log_softmax(x.policy_logits[..., :3], -1)  # the 3 legal actions only, by hand
+    entropy = -(log_p.exp() * log_p).sum(-1)
+    policy = -(x.policy_target[..., :3] * log_p).sum(-1)
+    for t in range(2):
+        cells = (x.task_ids[:, None] == t) & x.step_mask
+        assert terms["entropy"][t].item() == pytest.approx(entropy[cells].mean().item(), rel=1e-5)
+        assert terms["policy"][t].item() == pytest.approx(policy[cells].mean().item(), rel=1e-5)
     assert torch.all(terms["entropy"] <= math.log(3) + 1e-5)

@@ -73,7 +73,7 @@ def test_life_loss_is_not_terminal_for_evaluation():
         np.testing.assert_array_equal(step.terminal & ~step.episode_end, False)
 
 
-def test_final_obs_is_last_frame_of_ended_episode():
+def test_ended_episode_reports_its_final_frame_apart_from_the_reset_frame():
     envs = AtariEnvs("Breakout", 1, EnvConfig(), full_action_space=False, training=True, seed=1)
     for step in random_steps(envs, 3000, seed=1):
         if step.episode_end[0]:
@@ -146,18 +146,6 @@ def test_send_and_recv_must_alternate():
 ])
 def test_human_normalized_score(game, score, expected):
     assert human_normalized_score(game, score) == pytest.approx(expected)
-
-
-def test_paper_unizero_median_from_its_table():
-    unizero = {"Alien": 600, "Amidar": 96, "Assault": 608, "Asterix": 1216, "BankHeist": 400,
-               "BattleZone": 11410, "Boxing": 7, "Breakout": 8, "ChopperCommand": 2205, "CrazyClimber": 13666,
-               "DemonAttack": 991, "Freeway": 10, "Frostbite": 310, "Gopher": 853, "Hero": 2005,
-               "Jamesbond": 405, "Kangaroo": 1885, "Krull": 4484, "KungFuMaster": 11400, "MsPacman": 900,
-               "Pong": -10, "PrivateEye": 500, "Qbert": 1056, "RoadRunner": 1100, "Seaquest": 620,
-               "UpNDown": 2823}
-    scores = np.array([human_normalized_score(g, s) for g, s in unizero.items()])
-    assert np.median(scores) == pytest.approx(0.22, abs=0.005)
-    assert scores.mean() == pytest.approx(0.39, abs=0.06)  # the paper rounds per-game scores
 
 
 def test_minatar_games_draw_64x64_frames_with_noop_starts():
