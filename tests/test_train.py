@@ -42,6 +42,11 @@ def test_collect_train_eval_checkpoint_then_resume_continues(tmp_path):
     evals = pd.read_csv(run / "metrics" / "eval.csv")
     assert sorted(set(evals.env_steps)) == [40, 80] and len(evals) == 4
 
+    third = train(run, "train.env_steps=80", "eval.interval=40")  # already finished: nothing to add
+    assert third.returncode == 0, third.stderr[-3000:]
+    assert "[eval]" not in third.stdout
+    assert pd.read_csv(run / "metrics" / "eval.csv").equals(evals)
+
 
 def test_sigkill_mid_run_resumes_from_last_checkpoint(tmp_path):
     run = tmp_path / "run"

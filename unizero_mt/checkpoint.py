@@ -2,6 +2,8 @@
 
 A save writes ``checkpoints/.tmp-<steps>/``, renames it to ``checkpoints/step_<steps>/`` and then
 atomically rewrites ``checkpoints/latest``; a kill at any point leaves the previous checkpoint whole.
+A second save at the same step (a preemption right after a periodic save) gets a new name
+(``step_<steps>_r1``, ...), so the directory ``latest`` names is never replaced in place.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import torch
 
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.distributed import Dist, barrier
+from unizero_mt.metrics import write_text_atomic
 
 
 def checkpoint_dir(run_dir: Path) -> Path:
@@ -40,11 +43,13 @@ def save(run_dir: Path, env_steps: int, state: dict | None, replays: list[TaskRe
     barrier(ctx)
     final = root / name
     if ctx.is_main:
-        shutil.rmtree(final, ignore_errors=True)
+        resave = 0
+        while final.exists():
+            resave += 1
+            final = root / f"{name}_r{resave}"
+        name = final.name
         os.replace(tmp, final)
-        pointer = root / "latest.tmp"
-        pointer.write_text(name)
-        os.replace(pointer, root / "latest")
+        write_text_atomic(root / "latest", name)
         for old in root.glob("step_*"):
             if old.name != name:
                 shutil.rmtree(old, ignore_errors=True)

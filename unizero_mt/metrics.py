@@ -13,12 +13,24 @@ TRAIN_COLUMNS = ["update", "env_steps", "task", "loss_total", "loss_latent", "lo
                  "loss_value", "policy_entropy", "grad_norm", "skipped_updates"]
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
     """Write via a temporary file and a rename, so a reader never sees a partial file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str))
+    tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    write_text_atomic(path, json.dumps(obj, indent=2, default=str))
+
+
+def read_rows(path: Path, env_steps: int) -> list[dict[str, str]]:
+    """The rows of a metrics CSV logged at ``env_steps`` (none if the file does not exist)."""
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return [r for r in csv.DictReader(f) if int(float(r["env_steps"])) == env_steps]
 
 
 class CsvLog:

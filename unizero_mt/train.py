@@ -40,7 +40,15 @@ from unizero_mt.evaluate import evaluate
 from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.learn.losses import LOSS_TERMS
-from unizero_mt.metrics import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, Wandb, write_json_atomic
+from unizero_mt.metrics import (
+    EVAL_COLUMNS,
+    TRAIN_COLUMNS,
+    CsvLog,
+    Wandb,
+    read_rows,
+    write_json_atomic,
+    write_text_atomic,
+)
 from unizero_mt.model.heads import TaskLinear
 from unizero_mt.run_setup import build_model, code_version, legal_actions, resolve_device
 from unizero_mt.tasks.registry import human_normalized_score
@@ -108,6 +116,15 @@ def _train_rows(update: int, env_steps: int, games: list[str], results: list[dic
     return rows
 
 
+def eval_summary(rows: list[dict]) -> dict:
+    """Normalized mean/median and returns of one evaluation's rows (one per game; CSV strings work too)."""
+    norm = np.array([float(row["normalized_score"]) for row in rows])
+    finite = norm[np.isfinite(norm)]  # games without a human reference score have none
+    return {"normalized_mean": float(finite.mean()) if finite.size else None,
+            "normalized_median": float(np.median(finite)) if finite.size else None,
+            "returns": {row["task"]: float(row["return_mean"]) for row in rows}}
+
+
 def weights_digest(model: torch.nn.Module) -> str:
     """SHA-1 of all parameters' bytes: equal digests mean bit-identical weights (checked across ranks)."""
     digest = hashlib.sha1()
@@ -156,7 +173,7 @@ def train(cfg: Config, run_dir: Path) -> dict:
 
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+        write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(OmegaConf.structured(cfg)))
         eval_log = CsvLog(run_dir / "metrics" / "eval.csv", EVAL_COLUMNS)
         train_log = CsvLog(run_dir / "metrics" / "train.csv", TRAIN_COLUMNS)
         record = RunRecord(run_dir, cfg, params)
@@ -215,19 +232,17 @@ def train(cfg: Config, run_dir: Path) -> dict:
                  "episodes": len(r), "normalized_score": float(human_normalized_score(g, r.mean())),
                  "updates": learner.updates, "wall_time_s": round(wall, 1)} for g, r in returns.items()]
         rows = [row for part in gather_objects(rows, ctx) for row in part]
-        norm = np.array([row["normalized_score"] for row in rows])
-        finite = norm[np.isfinite(norm)]  # games without a human reference score have none
-        mean = float(finite.mean()) if finite.size else None
-        median = float(np.median(finite)) if finite.size else None
-        last_norm_mean = mean
+        result = eval_summary(rows)
+        last_norm_mean = result["normalized_mean"]
         if ctx.is_main:
             eval_log.append(rows)
-            wandb.log({"eval/normalized_mean": mean, "eval/normalized_median": median,
+            wandb.log({"eval/normalized_mean": result["normalized_mean"],
+                       "eval/normalized_median": result["normalized_median"],
                        **{f"eval/return/{r['task']}": r["return_mean"] for r in rows}}, step=env_steps)
-        log(f"[eval] env_steps={env_steps}/task updates={learner.updates} normalized mean={_fmt(mean)} "
-            f"median={_fmt(median)} | " + " ".join(f"{r['task']}={r['return_mean']:.1f}" for r in rows), flush=True)
-        return {"normalized_mean": mean, "normalized_median": median,
-                "returns": {r["task"]: r["return_mean"] for r in rows}}
+        log(f"[eval] env_steps={env_steps}/task updates={learner.updates} normalized mean="
+            f"{_fmt(result['normalized_mean'])} median={_fmt(result['normalized_median'])} | "
+            + " ".join(f"{r['task']}={r['return_mean']:.1f}" for r in rows), flush=True)
+        return result
 
     window = tc.horizon + tc.td_steps
     try:
@@ -268,8 +283,9 @@ def train(cfg: Config, run_dir: Path) -> dict:
                 save_checkpoint()
                 next_ckpt += tc.checkpoint_interval
 
-        if not summary:
-            summary = run_eval()
+        if not summary:  # resumed at the end: its final evaluation is in eval.csv, unless it was cut off
+            logged = read_rows(run_dir / "metrics" / "eval.csv", env_steps)
+            summary = eval_summary(logged) if logged else run_eval()
     except Exception:
         if ctx.is_main:
             record.update(status="failed")
