@@ -7,6 +7,9 @@ defaults:
   - model: multitask
   - _self_
 
+search:
+  discount: ${train.discount}  # one discount for the search and the value targets
+
 hydra:
   run:
     dir: runs/${tasks.name}/nl${model.nlayer}_s${train.seed}_${now:%Y%m%d-%H%M%S}

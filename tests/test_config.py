@@ -46,13 +46,36 @@ def test_single_game_uses_minimal_actions():
     ("train.env_steps=0", "train.env_steps"),
     ("search.num_simulations=-1", "search.num_simulations"),
     ("env.num_envs=0", "env.num_envs"),
+    ("env.noop_max=-1", "env.noop_max"),
+    ("env.screen_size=84", "env.screen_size"),  # frames are 64x64 everywhere: not a knob
     ("model.latent_norm=banana", "model.latent_norm"),
+    ("model.simnorm_temperature=0", "model.simnorm_temperature"),
     ("model.bogus=1", "model.bogus"),
     ("train.target=sometimes", "train.target"),
+    ("train.latent_coef=-1", "train.latent_coef"),
+    ("search.infer_context=9", "search.infer_context"),
+    ("search.discount=0.9", "search.discount"),
 ])
-def test_bad_config_fails_fast_naming_the_key(override, key, tmp_path):
-    out = run_train(override, tmp_path=tmp_path)
-    assert out.returncode != 0
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("config error:"), out.stderr
+def test_bad_config_fails_fast_naming_the_key(override, key, capsys):
+    """The entry point's pre-flight check, in process (the subprocess test below covers the real CLI)."""
+    from unizero_mt.hydra_app import preflight
+
+    with pytest.raises(SystemExit) as exit_info:
+        preflight([override])
+    assert exit_info.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("config error:"), lines
     assert key in lines[0]
+
+
+def test_bad_config_on_the_command_line_is_one_line_and_exit_2(tmp_path):
+    out = run_train("model.nhead=7", tmp_path=tmp_path)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [
+        "config error: model.nhead: 7 does not divide model.latent_dim=768"], out.stderr
+
+
+def test_search_discount_follows_train_discount():
+    from unizero_mt.hydra_app import compose
+
+    assert compose(["train.discount=0.99"]).search.discount == 0.99

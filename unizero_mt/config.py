@@ -65,7 +65,6 @@ class EnvConfig:
     backend: EnvBackend = EnvBackend.ale_vector
     num_envs: int = 8  # per task
     frame_skip: int = 4
-    screen_size: int = 64
     noop_max: int = 30
     max_episode_frames: int = 108_000
     episodic_life: bool = True  # life loss ends the training episode (not the reported one)
@@ -102,7 +101,7 @@ class SearchConfig:
     dirichlet_alpha: float = 0.3
     noise_weight: float = 0.25
     temperature: float = 0.25
-    discount: float = 0.997
+    discount: float = 0.997  # follows train.discount (conf/config.yaml)
     infer_context: int = 4  # H_infer: steps of KV context per env slot
 
 
@@ -118,7 +117,7 @@ class TrainConfig:
     lr: float = 1e-4
     weight_decay: float = 1e-4
     grad_clip: float = 5.0
-    replay_ratio: float = 0.25  # updates per collected env step (all tasks together)
+    replay_ratio: float = 0.25  # updates per env step of each task (400k steps per task -> 100k updates)
     reanalyze_fraction: float = 0.02  # 1/50 of sampled windows get a fresh search
     target: TargetUpdate = TargetUpdate.soft
     target_momentum: float = 0.05
@@ -173,7 +172,7 @@ class ConfigError(ValueError):
 
 
 _POSITIVE_INTS = {
-    "env.num_envs", "env.frame_skip", "env.screen_size", "env.max_episode_frames", "env.num_threads",
+    "env.num_envs", "env.frame_skip", "env.max_episode_frames", "env.num_threads",
     "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.simnorm_dim",
     "model.head_hidden", "model.support_bins",
     "search.num_simulations", "search.infer_context",
@@ -182,7 +181,8 @@ _POSITIVE_INTS = {
     "train.hard_update_interval",
     "eval.interval", "eval.episodes", "eval.max_episode_steps",
 }
-_POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2"}
+_POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
+                    "model.simnorm_temperature", "model.support_eps"}
 _UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
                   "train.reanalyze_fraction", "model.dropout"}
 
@@ -208,7 +208,8 @@ def validate(cfg: Any) -> None:
         if not 0 <= _get(cfg, key) <= 1:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
     for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha",
-                "train.weight_decay"):
+                "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
+                "train.reward_coef", "train.policy_coef", "train.value_coef", "train.entropy_coef"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     m = cfg.model
@@ -218,9 +219,13 @@ def validate(cfg: Any) -> None:
         raise ConfigError("model.simnorm_dim", f"{m.simnorm_dim} does not divide model.latent_dim={m.latent_dim}")
     if m.support_bins % 2 == 0:
         raise ConfigError("model.support_bins", f"must be odd (symmetric around 0), got {m.support_bins}")
-    if cfg.search.infer_context >= cfg.train.horizon:
+    if cfg.search.infer_context > cfg.train.horizon - 2:
         raise ConfigError("search.infer_context",
-                          f"{cfg.search.infer_context} must be smaller than train.horizon={cfg.train.horizon}")
+                          f"{cfg.search.infer_context} leaves no room for a search step: at most train.horizon - 2 "
+                          f"= {cfg.train.horizon - 2}")
+    if cfg.search.discount != cfg.train.discount:
+        raise ConfigError("search.discount", f"{cfg.search.discount} differs from train.discount="
+                          f"{cfg.train.discount}; set train.discount (the search follows it)")
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
     check_games(list(cfg.tasks.games))

@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from unizero_mt.config import EnvBackend, EnvConfig
+from unizero_mt.data.replay import FRAME_SHAPE
 from unizero_mt.tasks.registry import GAMES
 
 FULL_ACTION_SPACE = 18
@@ -54,7 +55,6 @@ class AtariEnvs:
             raise ValueError(f"unknown game {game!r}")
         self.game = game
         self.num_envs = num_envs
-        self.training = training
         self.life_loss_terminal = training and cfg.episodic_life
         self.clip_rewards = cfg.clip_rewards
         self._seed = seed
@@ -64,7 +64,7 @@ class AtariEnvs:
 
             self._env = AtariVectorEnv(
                 GAMES[game].ale_id, num_envs, num_threads=cfg.num_threads,
-                img_height=cfg.screen_size, img_width=cfg.screen_size, grayscale=False, stack_num=1,
+                img_height=FRAME_SHAPE[1], img_width=FRAME_SHAPE[2], grayscale=False, stack_num=1,
                 frameskip=cfg.frame_skip, maxpool=True, noop_max=cfg.noop_max,
                 max_num_frames_per_episode=cfg.max_episode_frames, repeat_action_probability=0.0,
                 full_action_space=full_action_space, episodic_life=False, life_loss_info=False,
@@ -148,5 +148,5 @@ def _make_single(game: str, cfg: EnvConfig, full_action_space: bool) -> gym.Env:
     env = gym.make(f"ALE/{game}-v5", frameskip=1, repeat_action_probability=0.0,
                    full_action_space=full_action_space, max_num_frames_per_episode=cfg.max_episode_frames)
     return gym.wrappers.AtariPreprocessing(env, noop_max=cfg.noop_max, frame_skip=cfg.frame_skip,
-                                           screen_size=cfg.screen_size, grayscale_obs=False,
+                                           screen_size=FRAME_SHAPE[1], grayscale_obs=False,
                                            terminal_on_life_loss=False)
