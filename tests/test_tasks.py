@@ -162,3 +162,17 @@ def test_minatar_games_draw_64x64_frames_with_noop_starts():
     assert len({f.tobytes() for f in frames}) > 1, "no-op starts must vary a deterministic game's episodes"
     minimal = MinAtarEnvs("MinAtarBreakout", 1, EnvConfig(), full_action_space=False, training=True, seed=0)
     assert minimal.num_actions == 3
+
+
+def test_minatar_episode_end_resets_only_the_ended_envs():
+    from unizero_mt.tasks.minatar import MinAtarEnvs
+
+    envs = MinAtarEnvs("MinAtarBreakout", 4, EnvConfig(), full_action_space=True, training=True, seed=0)
+    for step in random_steps(envs, 2000, seed=0):
+        ended = step.episode_end
+        if ended.any() and not ended.all():
+            np.testing.assert_array_equal(step.obs[~ended], step.final_obs[~ended])
+            assert all(not np.array_equal(step.obs[i], step.final_obs[i]) for i in np.flatnonzero(ended))
+            assert np.isfinite(step.episode_return[ended]).all() and np.isnan(step.episode_return[~ended]).all()
+            return
+    pytest.fail("no episode ended in one env alone")

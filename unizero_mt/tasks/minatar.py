@@ -48,12 +48,15 @@ class MinAtarEnvs:
                          else np.asarray(self._envs[0].minimal_action_set()))
         self.num_actions = len(self._actions)
         self.max_steps = cfg.max_episode_frames // cfg.frame_skip
+        self.clip_rewards = cfg.clip_rewards
         self._returns = np.zeros(num_envs)
         self._lengths = np.zeros(num_envs, dtype=np.int64)
         self._pending: np.ndarray | None = None
 
-    def _frames(self) -> np.ndarray:
-        return render(np.stack([env.state() for env in self._envs]))
+    def _frames(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """Frames of all envs, or of env ``rows`` only."""
+        envs = self._envs if rows is None else [self._envs[i] for i in rows]
+        return render(np.stack([env.state() for env in envs]))
 
     def _start(self, env) -> None:
         """Reset, then 0..noop_max no-ops (restarting if an episode ends during them)."""
@@ -91,12 +94,17 @@ class MinAtarEnvs:
         final_obs = self._frames()
         episode_return = np.where(episode_end, self._returns, np.nan)
         episode_length = np.where(episode_end, self._lengths, 0)
-        for i in np.flatnonzero(episode_end):
+        ended = np.flatnonzero(episode_end)
+        for i in ended:
             self._start(self._envs[i])
-            self._returns[i] = 0
-            self._lengths[i] = 0
-        obs = self._frames() if episode_end.any() else final_obs
-        return EnvStep(obs, reward, np.clip(reward, -1, 1), terminated, episode_end, truncated, final_obs,
+        self._returns[ended] = 0
+        self._lengths[ended] = 0
+        obs = final_obs
+        if ended.size:
+            obs = final_obs.copy()
+            obs[ended] = self._frames(ended)
+        train_reward = np.clip(reward, -1, 1) if self.clip_rewards else reward
+        return EnvStep(obs, reward, train_reward, terminated, episode_end, truncated, final_obs,
                        episode_return, episode_length)
 
     def step(self, actions: np.ndarray) -> EnvStep:
