@@ -11,30 +11,26 @@ import torch
 from unizero_mt.search.interface import NodeEval, SearchSession
 
 
+def sync(device: torch.device) -> None:
+    """Wait for the device's queued work (a no-op off CUDA), so wall time covers it."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 class StageTimer:
     """Accumulates wall time per named stage, synchronizing the device around each stage."""
 
     def __init__(self, device: torch.device):
         self.device = device
         self.totals: dict[str, float] = defaultdict(float)
-        self.counts: dict[str, int] = defaultdict(int)
-
-    def _sync(self) -> None:
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
 
     @contextmanager
     def __call__(self, name: str) -> Iterator[None]:
-        self._sync()
+        sync(self.device)
         start = time.perf_counter()
         yield
-        self._sync()
+        sync(self.device)
         self.totals[name] += time.perf_counter() - start
-        self.counts[name] += 1
-
-    def reset(self) -> None:
-        self.totals.clear()
-        self.counts.clear()
 
 
 def stage(timer: StageTimer | None, name: str):

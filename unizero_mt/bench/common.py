@@ -12,6 +12,10 @@ from typing import Any, Callable
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from unizero_mt.metrics import write_json_atomic
+from unizero_mt.profiling import sync
+from unizero_mt.run_setup import resolve_device
+
 
 def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
@@ -21,10 +25,11 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
 
 
 def setup(args: argparse.Namespace) -> torch.device:
+    """Threads and device; a missing ``--baseline`` fails here, before any measuring."""
+    if args.baseline and not Path(args.baseline).exists():
+        raise SystemExit(f"--baseline {args.baseline}: no such file")
     torch.set_num_threads(args.threads)
-    if args.device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(args.device)
+    return resolve_device(args.device)
 
 
 def cpu_name() -> str:
@@ -36,11 +41,6 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 class OpCounter(TorchDispatchMode):
@@ -93,12 +93,7 @@ def peak_memory_mb(device: torch.device) -> float:
 def report(name: str, config: dict, numbers: dict[str, float], args: argparse.Namespace,
            device: torch.device) -> None:
     """Print the numbers (with ratios to ``--baseline``) and write ``--json``."""
-    baseline = {}
-    if args.baseline:
-        path = Path(args.baseline)
-        if not path.exists():
-            raise SystemExit(f"--baseline {path}: no such file")
-        baseline = json.loads(path.read_text()).get("numbers", {})
+    baseline = json.loads(Path(args.baseline).read_text()).get("numbers", {}) if args.baseline else {}
     print(f"{name} on {device}:")
     for key, value in numbers.items():
         line = f"  {key:36s} {value:12.4g}"
@@ -107,7 +102,7 @@ def report(name: str, config: dict, numbers: dict[str, float], args: argparse.Na
         print(line)
     if args.json:
         out = {"bench": name, **device_facts(device), "config": config, "numbers": numbers}
-        Path(args.json).write_text(json.dumps(out, indent=2, default=str))
+        write_json_atomic(Path(args.json), out)
         print(f"wrote {args.json}")
 
 

@@ -3,7 +3,7 @@
     python -m unizero_mt.bench gpu [--json OUT] [--baseline OLD] [--quick]
 
 atari8, nlayer 12 (multitask model: D=768, 12 heads, 256 encoder channels), 8 envs per task,
-50 simulations, 8 x 32 windows of H=10. Projects the wall time of atari8 x 400k env steps per task
+50 simulations, 8 x 32 windows of H=10. Projects the wall time of atari8 x 400k env steps per task (``train.env_steps``)
 at replay ratio 0.25 (collection and updates alternate in one process; evaluation not included).
 Also times the search tree alone (64 roots x 18 actions x 50 simulations, fake model) both ways a
 search can run, to confirm on the GPU which is faster there. Designed to finish in a few minutes
@@ -22,12 +22,11 @@ from unizero_mt.bench.search import tree_overhead_both_ways
 from unizero_mt.bench.train import measure_train
 from unizero_mt.config import SearchConfig
 from unizero_mt.hydra_app import compose
+from unizero_mt.model.world_model import search_depth_cap
 
 PAPER = ["tasks=atari8", "model=multitask", "env.num_envs=8", "search.num_simulations=50",
          "train.task_batch_size=32"]
-QUICK = ["tasks=atari2", "+experiment=smoke", "env.num_envs=2", "search.num_simulations=4",
-         "train.task_batch_size=2"]
-ENV_STEPS_PER_TASK = 400_000
+QUICK = ["tasks=atari2", "+experiment=smoke", "train.task_batch_size=2"]
 
 
 def run_phase(name: str, fn: Callable[[], dict], failures: list[str]) -> dict | None:
@@ -56,7 +55,7 @@ def main() -> None:
     cfg = compose([*overrides, f"train.device={device}"])
     steps, updates = (2, 2) if args.quick else (args.collect_steps, args.updates)
     roots, sims = (8, 4) if args.quick else (64, 50)
-    max_depth = cfg.train.horizon - 1 - cfg.search.infer_context
+    max_depth = search_depth_cap(cfg.train.horizon, cfg.search.infer_context)
     failures: list[str] = []
     trees = run_phase("tree", lambda: tree_overhead_both_ways(roots, 18, SearchConfig(num_simulations=sims),
                                                               max_depth, 3, device), failures)
@@ -69,19 +68,19 @@ def main() -> None:
                         "collect_peak_memory_mb": collect["peak_memory_mb"],
                         "tree_share_of_search": collect["tree_share_of_search"],
                         "projected_collect_hours":
-                            len(cfg.tasks.games) * ENV_STEPS_PER_TASK / collect["env_steps_per_s"] / 3600})
+                            len(cfg.tasks.games) * cfg.train.env_steps / collect["env_steps_per_s"] / 3600})
     if learn:
         numbers.update({"updates_per_s": learn["updates_per_s"], "samples_per_s": learn["samples_per_s"],
                         "train_peak_memory_mb": learn["peak_memory_mb"],
                         "projected_train_hours":
-                            cfg.train.replay_ratio * ENV_STEPS_PER_TASK / learn["updates_per_s"] / 3600})
+                            cfg.train.replay_ratio * cfg.train.env_steps / learn["updates_per_s"] / 3600})
     if collect and learn:
         numbers["projected_total_hours"] = numbers["projected_collect_hours"] + numbers["projected_train_hours"]
     for prefix, part in (("collect_", collect), ("train_", learn)):
         numbers.update({prefix + k: v for k, v in (part or {}).items() if k.startswith("split_")})
     for way, t in (trees or {}).items():
         numbers.update({f"tree_{way}_us_per_sim": t["us_per_sim"], f"tree_{way}_kernels_per_sim": t["kernels_per_sim"]})
-    report("gpu profile", {"overrides": overrides, "env_steps_per_task": ENV_STEPS_PER_TASK,
+    report("gpu profile", {"overrides": overrides, "env_steps_per_task": cfg.train.env_steps,
                            "replay_ratio": cfg.train.replay_ratio, "failed": failures}, numbers, args, device)
     if failures:
         raise SystemExit(f"gpu profile: failed parts: {', '.join(failures)} (tracebacks above)")

@@ -1,6 +1,7 @@
 """World-model benchmark: training throughput, search-step latency, parameter counts, peak memory.
 
-    python -m unizero_mt.bench model [--device cpu|cuda] [--nlayer 2 12] [--batch N] [--quick] [--json PATH]
+    python -m unizero_mt.bench model [--device cpu|cuda] [--nlayer 2 12] [--batch N] [--compile] [--quick]
+                                     [--json PATH]
 
 Training is one forward + backward of the online model over ``batch`` sequences of H steps
 (``tasks`` tasks, equal shares). The recurrent step is ``session.expand`` over ``roots`` roots
@@ -9,19 +10,23 @@ Training is one forward + backward of the online model over ``batch`` sequences 
 from __future__ import annotations
 
 import argparse
-import json
 import random
 import sys
 import time
-from contextlib import nullcontext
 from dataclasses import asdict
+from functools import partial
+from pathlib import Path
 from typing import Any, Callable
 
 import torch
 
-from unizero_mt.bench.common import OpCounter, cpu_name, peak_memory_mb, reset_peak_memory, sync
+from unizero_mt.bench.common import OpCounter, device_facts, peak_memory_mb, reset_peak_memory, seconds_for, sync
 from unizero_mt.config import ModelConfig
+from unizero_mt.metrics import write_json_atomic
 from unizero_mt.model import Context, WorldModel
+from unizero_mt.model.world_model import search_depth_cap
+from unizero_mt.precision import autocast, uses_bf16
+from unizero_mt.run_setup import resolve_device
 
 NUM_ACTIONS = 18
 PARAM_LAYERS = (2, 4, 8, 12)
@@ -29,14 +34,8 @@ PARAM_LAYERS = (2, 4, 8, 12)
 
 def _timed(fn: Callable[[], Any], device: torch.device, warmup: int, iters: int) -> float:
     """Mean seconds per call after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        fn()
-    sync(device)
-    t0 = time.perf_counter()
-    for _ in range(iters):
-        fn()
-    sync(device)
-    return (time.perf_counter() - t0) / iters
+    seconds_for(fn, warmup, device)
+    return seconds_for(fn, iters, device) / iters
 
 
 def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any) -> dict[str, float]:
@@ -70,7 +69,7 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
         context = Context(model.encode(frames.repeat(capacity, 1, 1, 1)).view(capacity, roots, -1).transpose(0, 1),
                           torch.randint(0, NUM_ACTIONS, (roots, capacity), device=device),
                           torch.full((roots,), capacity, device=device))
-    max_depth = model.horizon - 1 - capacity
+    max_depth = search_depth_cap(model.horizon, capacity)
     rng = random.Random(0)
     depth = [[0] for _ in range(roots)]
     tree = []
@@ -126,7 +125,9 @@ def main() -> None:
     p.add_argument("--context", type=int, default=4, help="H_infer context steps of each root")
     p.add_argument("--roots", type=int, default=64, help="nodes per recurrent step")
     p.add_argument("--sims", type=int, default=None, help="simulations per search (default 50 on GPU, 10 on CPU)")
-    p.add_argument("--amp", choices=["auto", "bf16", "none"], default="auto", help="auto: bf16 on CUDA, none on CPU")
+    p.add_argument("--amp", choices=["auto", "bf16", "fp32"], default="auto",
+                   help="auto: bf16 where the device computes it natively (CUDA, AMX CPUs), as training does")
+    p.add_argument("--compile", action="store_true", help="torch.compile the transformer backbone")
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--iters", type=int, default=None, help="timed repetitions (default 10 on GPU, 2 on CPU)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke run")
@@ -134,8 +135,7 @@ def main() -> None:
     args = p.parse_args()
 
     torch.set_num_threads(1)
-    device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available()
-                          else "cpu" if args.device == "auto" else args.device)
+    device = resolve_device(args.device)
     gpu = device.type == "cuda"
     cfg = ModelConfig()
     if args.quick:
@@ -145,17 +145,13 @@ def main() -> None:
     args.batch = args.batch or (256 if gpu else 16)
     args.sims = args.sims or (50 if gpu else 10)
     args.iters = args.iters or (10 if gpu else 2)
-    use_bf16 = args.amp == "bf16" or (args.amp == "auto" and gpu)
-
-    def amp() -> Any:
-        return torch.autocast(device.type, dtype=torch.bfloat16) if use_bf16 else nullcontext()
-
-    name = torch.cuda.get_device_name(device) if gpu else f"cpu ({cpu_name()})"
-    info = {"device": name,
-            "torch": torch.__version__, "threads": torch.get_num_threads(), "amp": "bf16" if use_bf16 else "fp32",
+    use_bf16 = uses_bf16(device, args.amp)
+    amp = partial(autocast, device, use_bf16)
+    info = {**device_facts(device), "amp": "bf16" if use_bf16 else "fp32", "compile": args.compile,
             "config": {**asdict(cfg), "latent_norm": cfg.latent_norm.value, "heads": cfg.heads.value},
             "tasks": args.tasks, "horizon": args.horizon}
-    print(f"device {info['device']}, torch {info['torch']}, {info['amp']}, {args.tasks} tasks, H={args.horizon}, "
+    print(f"device {info.get('gpu', info['cpu'])}, torch {info['torch']}, {info['amp']}, "
+          f"{'compiled' if args.compile else 'eager'}, {args.tasks} tasks, H={args.horizon}, "
           f"D={cfg.latent_dim}, channels {cfg.encoder_channels}")
 
     results: dict[str, Any] = {"train": {}, "search": {}}
@@ -163,6 +159,8 @@ def main() -> None:
         torch.manual_seed(0)
         model = WorldModel(ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), args.tasks, NUM_ACTIONS,
                            args.horizon).to(device)
+        if args.compile:
+            model.transformer = torch.compile(model.transformer, dynamic=False)
         tr = bench_train(model, args, device, amp)
         print(f"nlayer {nlayer:2d} train fwd+bwd: batch {tr['batch']} x H {tr['horizon']}: "
               f"{tr['samples_per_s']:8.1f} samples/s ({tr['sec_per_step'] * 1e3:.0f} ms/step), "
@@ -183,5 +181,4 @@ def main() -> None:
     results["peak_memory_mb"] = max(r["peak_memory_mb"] for part in ("train", "search") for r in results[part].values())
     print(f"peak memory ({'CUDA max allocated' if gpu else 'RSS'}): {results['peak_memory_mb']:.0f} MB")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({**info, **results}, fh, indent=2)
+        write_json_atomic(Path(args.json), {**info, **results})

@@ -11,14 +11,17 @@ Times are the minimum over repeats, on one thread.
 from __future__ import annotations
 
 import argparse
-import json
 import time
+from pathlib import Path
 
 import torch
 from torch import Tensor
 
 from unizero_mt.bench.common import OpCounter, sync
 from unizero_mt.config import ModelConfig, SearchConfig
+from unizero_mt.metrics import write_json_atomic
+from unizero_mt.model.context import Context
+from unizero_mt.model.world_model import WorldModel, search_depth_cap
 from unizero_mt.profiling import StageTimer, TimedSession
 from unizero_mt.search.interface import NodeEval, SearchSession
 from unizero_mt.search.mcts import host_driven, run_search
@@ -89,9 +92,6 @@ def tree_overhead_both_ways(roots: int, actions: int, cfg: SearchConfig, max_dep
 def full_search(model_cfg: ModelConfig, roots: int, actions: int, num_tasks: int, cfg: SearchConfig,
                 horizon: int, repeats: int, device: torch.device) -> dict[str, float]:
     """Seconds per full search (root step + simulations) with the real model, and the part outside it."""
-    from unizero_mt.model.context import Context
-    from unizero_mt.model.world_model import WorldModel
-
     torch.manual_seed(0)
     model = WorldModel(model_cfg, num_tasks, actions, horizon=horizon).to(device).eval()
     g = torch.Generator().manual_seed(0)
@@ -144,7 +144,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     cfg = SearchConfig(num_simulations=args.simulations)
-    max_depth = args.max_depth or args.horizon - 1 - cfg.infer_context
+    max_depth = args.max_depth or search_depth_cap(args.horizon, cfg.infer_context)
     shape = f"{args.roots} roots x {args.actions} actions x {args.simulations} simulations"
     print(f"search bench on {device} ({torch.__version__}, {args.threads} thread(s)): {shape}")
 
@@ -169,8 +169,7 @@ def main() -> None:
         result["model"] = {"config": vars(model_cfg), "tasks": args.tasks, "horizon": args.horizon, **full,
                            "tree_overhead_pct": 100 * tree["search_s"] / full["search_s"]}
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2, default=str)
+        write_json_atomic(Path(args.json), result)
         print(f"wrote {args.json}")
 
 

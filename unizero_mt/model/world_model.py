@@ -26,6 +26,11 @@ from unizero_mt.model.transformer import Transformer
 from unizero_mt.search.interface import NodeEval
 
 
+def search_depth_cap(horizon: int, context_steps: int) -> int:
+    """Deepest tree node a search may create: its state token must stay below position 2 * horizon."""
+    return horizon - 1 - context_steps
+
+
 @dataclass
 class WorldModelOutput:
     latents: Tensor  # [B, L, D] latents z_t the sequence was built from
@@ -113,7 +118,7 @@ class WorldModel(nn.Module):
         NodeEval (reward 0) and the root latents [R, D].
         """
         roots, capacity = context.actions.shape
-        max_depth = self.horizon - 1 - capacity
+        max_depth = search_depth_cap(self.horizon, capacity)
         if max_depth < 0:
             raise ValueError(f"context of {capacity} steps leaves no room within the horizon {self.horizon}")
         z = self.encode(frames)  # [R, D]
