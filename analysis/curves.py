@@ -17,12 +17,13 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
 
+from analysis.files import write_csv_atomic
 from analysis.plotting import group_colors, group_label, save_figure, score_label
-from analysis.runs import load_runs
+from analysis.runs import RUN_COLUMNS, load_runs_or_exit
 from analysis.scores import METRICS, bootstrap_ci, default_score
 from unizero_mt.tasks.registry import GAMES
 
-KEYS = ["run", "nlayer", "params", "seed", "suite", "task"]
+KEYS = [*RUN_COLUMNS, "task"]
 METRIC_TITLES = {"mean": "Mean", "median": "Median", "iqm": "IQM"}
 
 
@@ -34,6 +35,15 @@ def step_grid(eval_df: pd.DataFrame, num_points: int = 100) -> np.ndarray:
     return np.linspace(steps[0], steps[-1], num_points)
 
 
+def scored_rows(eval_df: pd.DataFrame, score: str = "normalized_score") -> pd.DataFrame:
+    """The eval rows that have a `score` value; raises ValueError when there are none."""
+    scored = eval_df.dropna(subset=[score])
+    if scored.empty:
+        raise ValueError(f"no eval rows with a {score} value; games without a human reference "
+                         "have no normalized score, use score='return' for them")
+    return scored
+
+
 def interpolate(eval_df: pd.DataFrame, steps: Sequence[float] | np.ndarray,
                 score: str = "normalized_score", extra_keys: Sequence[str] = ()) -> pd.DataFrame:
     """Each (run, task) curve's score at `steps`, NaN outside the steps that run evaluated.
@@ -43,11 +53,7 @@ def interpolate(eval_df: pd.DataFrame, steps: Sequence[float] | np.ndarray,
     """
     steps = np.asarray(steps, dtype=float)
     keys = list(dict.fromkeys(k for k in [*KEYS, *extra_keys] if k in eval_df.columns))
-    scored = eval_df.dropna(subset=[score])
-    if scored.empty:
-        raise ValueError(f"no eval rows with a {score} value; games without a human reference "
-                         "have no normalized score, use score='return' for them")
-    points = scored.groupby([*keys, "env_steps"], as_index=False)[score].mean()
+    points = scored_rows(eval_df, score).groupby([*keys, "env_steps"], as_index=False)[score].mean()
     parts = []
     for key, curve in points.groupby(keys, sort=True):
         x, y = curve["env_steps"].to_numpy(float), curve[score].to_numpy(float)
@@ -153,19 +159,22 @@ def plot_aggregate(curves: pd.DataFrame, group: str = "nlayer", score: str = "no
 
 def write_curves(eval_df: pd.DataFrame, out_dir: str | Path, group: str = "nlayer",
                  score: str = "normalized_score", num_points: int = 100, reps: int = 1000,
-                 seed: int = 0) -> list[Path]:
-    """Both curve figures (PNG and PDF) and their data (CSV) into `out_dir`."""
+                 seed: int = 0) -> tuple[dict[str, Figure], list[Path]]:
+    """Both curve figures (PNG and PDF) and their data (CSV) into `out_dir`.
+
+    Returns the figures by file stem (`curves_per_game`, `curves_aggregate`) and the paths written.
+    """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     games = per_game_curves(eval_df, group, score, num_points=num_points, reps=reps, seed=seed)
     agg = aggregate_curves(eval_df, group, score=score, num_points=num_points, reps=reps,
                            seed=seed)
-    games.to_csv(out / "curves_per_game.csv", index=False)
-    agg.to_csv(out / "curves_aggregate.csv", index=False)
-    paths = [out / "curves_per_game.csv", out / "curves_aggregate.csv"]
-    paths += save_figure(plot_per_game(games, group, score), out / "curves_per_game")
-    paths += save_figure(plot_aggregate(agg, group, score), out / "curves_aggregate")
-    return paths
+    figures = {"curves_per_game": plot_per_game(games, group, score),
+               "curves_aggregate": plot_aggregate(agg, group, score)}
+    paths = [write_csv_atomic(games, out / "curves_per_game.csv"),
+             write_csv_atomic(agg, out / "curves_aggregate.csv")]
+    for stem, fig in figures.items():
+        paths += save_figure(fig, out / stem)
+    return figures, paths
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -180,10 +189,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reps", type=int, default=1000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    eval_df = load_runs(args.paths).eval
+    eval_df = load_runs_or_exit(parser, args.paths).eval
     score = args.score or default_score(eval_df)
-    for path in write_curves(eval_df, args.out, args.group, score, args.num_points, args.reps,
-                             args.seed):
+    _, paths = write_curves(eval_df, args.out, args.group, score, args.num_points, args.reps,
+                            args.seed)
+    for path in paths:
         print(f"wrote {path}")
 
 

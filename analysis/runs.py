@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -17,18 +18,15 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from analysis.files import write_csv_atomic
+from unizero_mt.metrics import EVAL_COLUMNS, TRAIN_COLUMNS
 from unizero_mt.tasks.registry import GAMES, human_normalized_score
 
 RUN_FILE = "run.json"
 CONFIG_FILE = "config.yaml"
 EVAL_FILE = "metrics/eval.csv"
 TRAIN_FILE = "metrics/train.csv"
-MANIFEST_FILE = "manifest.json"
-
-EVAL_COLUMNS = ["env_steps", "task", "return_mean", "return_std", "episodes",
-                "normalized_score", "updates", "wall_time_s"]
-TRAIN_COLUMNS = ["update", "env_steps", "task", "loss_total", "loss_latent", "loss_reward",
-                 "loss_policy", "loss_value", "policy_entropy"]
+MANIFEST_FILE = "manifest.json"  # a sweep folder's, written by launch.sweep
 RUN_COLUMNS = ["run", "nlayer", "params", "seed", "suite"]
 
 # run.json field -> dotted config.yaml key used when run.json lacks it
@@ -71,7 +69,8 @@ def _read_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def _read_config(run_dir: Path) -> dict[str, Any]:
+def read_config(run_dir: Path) -> dict[str, Any]:
+    """The run's config.yaml as a dict ({} when the folder has none)."""
     path = run_dir / CONFIG_FILE
     if not path.is_file():
         return {}
@@ -82,7 +81,8 @@ def _read_config(run_dir: Path) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
-def _dotted(config: dict[str, Any], key: str) -> Any:
+def dotted(config: dict[str, Any], key: str) -> Any:
+    """The value at a dotted key such as `train.env_steps`, or None where the config lacks it."""
     node: Any = config
     for part in key.split("."):
         if not isinstance(node, dict) or part not in node:
@@ -96,10 +96,10 @@ def load_run_info(run_dir: str | Path) -> dict[str, Any]:
     run_dir = Path(run_dir)
     path = run_dir / RUN_FILE
     info = _read_json(path)
-    config = _read_config(run_dir)
+    config = read_config(run_dir)
     for field, key in _CONFIG_FALLBACK.items():
         if info.get(field) is None:
-            info[field] = _dotted(config, key)
+            info[field] = dotted(config, key)
     missing = [f for f in ("nlayer", "params", "seed") if info.get(f) is None]
     if missing:
         raise RunLoadError(f"{path}: missing {', '.join(missing)} (not in {CONFIG_FILE} either)")
@@ -186,13 +186,29 @@ def load_train(run_dir: str | Path) -> pd.DataFrame:
     return df
 
 
+def _unique_run_ids(infos: list[dict[str, Any]]) -> None:
+    """Give runs that share a name (two sweeps both have `nl4_s0`) distinct `run` identifiers.
+
+    Each of them is then named by its folder's path relative to the common parent of their
+    parent folders (e.g. `sweepA/runs/nl4_s0`); runs with a name of their own keep it.
+    """
+    by_name: dict[str, list[dict[str, Any]]] = {}
+    for info in infos:
+        by_name.setdefault(info["run"], []).append(info)
+    for same in by_name.values():
+        if len(same) > 1:
+            dirs = [Path(info["path"]).resolve() for info in same]
+            common = Path(os.path.commonpath([d.parent for d in dirs]))
+            for info, run_dir in zip(same, dirs):
+                info["run"] = run_dir.relative_to(common).as_posix()
+
+
 def load_runs(paths: str | Path | Iterable[str | Path]) -> Runs:
     """Load run folders and sweep folders (searched recursively for run.json) into one `Runs`."""
     roots = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     infos: list[dict[str, Any]] = []
-    evals: list[pd.DataFrame] = []
     manifests: dict[str, dict[str, Any]] = {}
-    seen: dict[str, str] = {}
+    seen: dict[Path, Path] = {}
     for root in roots:
         if (root / MANIFEST_FILE).is_file():
             manifests[str(root)] = _read_json(root / MANIFEST_FILE)
@@ -200,17 +216,25 @@ def load_runs(paths: str | Path | Iterable[str | Path]) -> Runs:
         if not run_dirs:
             raise RunLoadError(f"{root}: no {RUN_FILE} found at or below this folder")
         for run_dir in run_dirs:
-            info = load_run_info(run_dir)
-            if info["run"] in seen:
-                raise RunLoadError(f"run name {info['run']!r} appears twice: "
-                                   f"{seen[info['run']]} and {run_dir}")
-            seen[info["run"]] = str(run_dir)
-            infos.append(info)
-            evals.append(load_eval(run_dir, info))
+            key = run_dir.resolve()
+            if key in seen:
+                raise RunLoadError(f"run folder {key} appears twice: {seen[key]} and {run_dir}")
+            seen[key] = run_dir
+            infos.append(load_run_info(run_dir))
+    _unique_run_ids(infos)
+    evals = [load_eval(info["path"], info) for info in infos]
     eval_df = pd.concat(evals, ignore_index=True)
     eval_df = eval_df.astype({"nlayer": int, "params": int, "seed": int, "env_steps": "int64"})
     runs_df = pd.DataFrame(infos).sort_values(["nlayer", "seed", "run"], ignore_index=True)
     return Runs(runs=runs_df, eval=eval_df, manifests=manifests)
+
+
+def load_runs_or_exit(parser: argparse.ArgumentParser, paths: Iterable[str | Path]) -> Runs:
+    """`load_runs` for a CLI: a RunLoadError exits with code 2 and one line naming the file."""
+    try:
+        return load_runs(paths)
+    except RunLoadError as e:
+        parser.exit(2, f"{parser.prog}: error: {' '.join(str(e).split())}\n")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -218,12 +242,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("paths", nargs="+", help="run folders or sweep folders")
     parser.add_argument("--eval-csv", help="also write the tidy eval rows to this CSV")
     args = parser.parse_args(argv)
-    loaded = load_runs(args.paths)
+    loaded = load_runs_or_exit(parser, args.paths)
     cols = ["run", "nlayer", "params", "seed", "suite", "status", "env_steps_total",
             "last_normalized_mean"]
     print(loaded.runs[cols].to_string(index=False))
     if args.eval_csv:
-        loaded.eval.to_csv(args.eval_csv, index=False)
+        write_csv_atomic(loaded.eval, args.eval_csv)
         print(f"wrote {args.eval_csv}")
 
 

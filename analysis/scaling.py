@@ -15,9 +15,10 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
 from matplotlib.transforms import ScaledTranslation
 
-from analysis.curves import KEYS, METRIC_TITLES, interpolate
+from analysis.curves import KEYS, METRIC_TITLES, interpolate, scored_rows
+from analysis.files import write_csv_atomic
 from analysis.plotting import save_figure, score_label
-from analysis.runs import load_runs
+from analysis.runs import load_runs_or_exit
 from analysis.scores import METRICS, aggregate_table, default_score
 
 X_LABELS = {"nlayer": "transformer layers (nlayer)", "params": "parameters"}
@@ -31,10 +32,7 @@ def scores_at(eval_df: pd.DataFrame, env_steps: float | None = None,
     left out, with a warning naming them.
     """
     keys = [k for k in KEYS if k in eval_df.columns]
-    eval_df = eval_df.dropna(subset=[score])
-    if eval_df.empty:
-        raise ValueError(f"no eval rows with a {score} value; games without a human reference "
-                         "have no normalized score, use score='return' for them")
+    eval_df = scored_rows(eval_df, score)
     if env_steps is None:
         last = eval_df.sort_values("env_steps").groupby(["run", "task"], sort=True).tail(1)
         return last[[*keys, "env_steps", score]].sort_values(["run", "task"], ignore_index=True)
@@ -101,13 +99,12 @@ def plot_scaling(table: pd.DataFrame, title: str | None = None) -> Figure:
 
 def write_scaling(eval_df: pd.DataFrame, out_dir: str | Path, env_steps: float | None = None,
                   score: str = "normalized_score", reps: int = 2000,
-                  seed: int = 0) -> tuple[pd.DataFrame, list[Path]]:
-    """The scaling table (CSV) and figure (PNG and PDF) into `out_dir`."""
+                  seed: int = 0) -> tuple[pd.DataFrame, Figure, list[Path]]:
+    """The scaling table (CSV) and figure (PNG and PDF) into `out_dir`; returns both and the paths."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     table = scaling_table(eval_df, env_steps, score=score, reps=reps, seed=seed)
-    table.to_csv(out / "scaling.csv", index=False)
-    return table, [out / "scaling.csv", *save_figure(plot_scaling(table), out / "scaling")]
+    fig = plot_scaling(table)
+    return table, fig, [write_csv_atomic(table, out / "scaling.csv"), *save_figure(fig, out / "scaling")]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -121,8 +118,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    eval_df = load_runs(args.paths).eval
-    table, paths = write_scaling(eval_df, args.out, args.env_steps,
+    eval_df = load_runs_or_exit(parser, args.paths).eval
+    table, _, paths = write_scaling(eval_df, args.out, args.env_steps,
                                  args.score or default_score(eval_df), args.reps, args.seed)
     print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     for path in paths:

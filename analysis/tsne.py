@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib import colormaps
 from matplotlib.figure import Figure
 from sklearn.manifold import TSNE
 from threadpoolctl import threadpool_limits
 
-from analysis.plotting import save_figure
+from analysis.files import write_csv_atomic
+from analysis.plotting import group_colors, save_figure
 
 TRANSITIONS_PER_GAME = 40
 
@@ -25,12 +25,8 @@ TRANSITIONS_PER_GAME = 40
 def gather_latents(run_dir: str | Path, transitions_per_game: int = TRANSITIONS_PER_GAME,
                    seed: int = 0, device: str = "cpu") -> dict[str, np.ndarray]:
     """Encoder latents of transitions from rolling out the run's trained policy, per game."""
-    try:
-        from unizero_mt.evaluate import rollout_latents
-    except ImportError as e:
-        raise RuntimeError("gathering latents from a run folder needs "
-                           f"unizero_mt.evaluate.rollout_latents, which cannot be imported: {e}; "
-                           "pass a saved latents .npz file instead") from e
+    from unizero_mt.evaluate import rollout_latents  # torch and the envs, only when rolling out
+
     latents = rollout_latents(str(run_dir), transitions_per_game=transitions_per_game,
                               seed=seed, device=device)
     out = {str(game): np.asarray(z, dtype=np.float32) for game, z in latents.items()}
@@ -86,13 +82,12 @@ def embed(latents_by_game: Mapping[str, np.ndarray], seed: int = 0, perplexity: 
 
 def plot(df: pd.DataFrame, title: str | None = None) -> Figure:
     """Scatter of the embedding colored by game, one legend entry per game."""
-    games = list(dict.fromkeys(df["game"]))
-    cmap = colormaps["tab10" if len(games) <= 10 else "tab20"]
+    colors = group_colors(list(dict.fromkeys(df["game"])))
     fig = Figure(figsize=(7.0, 5.2), layout="constrained")
     ax = fig.subplots()
-    for i, game in enumerate(games):
+    for game, color in colors.items():
         pts = df[df["game"] == game]
-        ax.scatter(pts["x"], pts["y"], s=18, color=cmap(i % cmap.N), label=game,
+        ax.scatter(pts["x"], pts["y"], s=18, color=color, label=game,
                    alpha=0.85, linewidths=0)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -106,9 +101,7 @@ def plot(df: pd.DataFrame, title: str | None = None) -> Figure:
 def save_tsne(coords: pd.DataFrame, fig: Figure, out_dir: str | Path) -> list[Path]:
     """Write tsne.csv (coordinates per transition), tsne.png and tsne.pdf into `out_dir`."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    coords.to_csv(out / "tsne.csv", index=False)
-    return [out / "tsne.csv", *save_figure(fig, out / "tsne")]
+    return [write_csv_atomic(coords, out / "tsne.csv"), *save_figure(fig, out / "tsne")]
 
 
 def main(argv: list[str] | None = None) -> None:

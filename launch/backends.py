@@ -101,22 +101,22 @@ def _final_state(entry: JobEntry) -> str:
     return state if state in TERMINAL_STATES else "failed"
 
 
-def run_local(sweep_dir: Path, entries: list[JobEntry], manifest: Manifest, max_parallel: int,
-              max_requeues: int, time_min: int, signal_delay_s: int, torch_threads: int,
-              poll_s: float = 0.5) -> bool:
+def run_local(sweep_dir: Path, entries: list[JobEntry], manifest: Manifest, options: SlurmOptions,
+              max_parallel: int, max_requeues: int, poll_s: float = 0.5) -> bool:
     """Run the entries as local submitit jobs, at most ``max_parallel`` at once; blocks until all end.
 
-    Jobs get submitit's local timeout handling: ``signal_delay_s`` before ``time_min`` they are
-    signalled, checkpoint and restart from the checkpoint. Returns True when every job is done.
+    Of ``options`` only the timing and thread count apply: ``signal_delay_s`` before ``time_min`` a job is
+    signalled, checkpoints and restarts from the checkpoint; it uses ``cpus_per_job`` torch threads.
+    Returns True when every job is done.
     """
     executor = submitit.LocalExecutor(folder=_jobs_folder(sweep_dir), max_num_timeout=max_requeues)
-    executor.update_parameters(timeout_min=time_min, signal_delay_s=signal_delay_s)
+    executor.update_parameters(timeout_min=options.time_min, signal_delay_s=options.signal_delay_s)
     pending, running = deque(entries), {}
     try:
         while pending or running:
             while pending and len(running) < max_parallel:
                 entry = pending.popleft()
-                job = executor.submit(_train_job(entry, max_requeues, torch_threads))
+                job = executor.submit(_train_job(entry, max_requeues, options.cpus_per_job))
                 entry.mark("running", backend="local", job_id=str(job.job_id), submitted=now(),
                            log=str(job.paths.stdout))
                 manifest.save()

@@ -52,6 +52,13 @@ def record_event(run_dir: Path, state: str, **fields: Any) -> None:
     write_json_atomic(path, data)
 
 
+def _set_run_status(run_dir: Path, status: str) -> None:
+    """Overwrite run.json's status (train() marks any exception 'failed')."""
+    info = read_json(run_dir / "run.json")
+    if info:
+        write_json_atomic(run_dir / "run.json", {**info, "status": status})
+
+
 def _job_id() -> str | None:
     """The scheduler's id of the current job; None when called outside submitit."""
     try:
@@ -92,7 +99,10 @@ class TrainJob(submitit.helpers.Checkpointable):
             record_event(run_dir, "cancelled")
             raise
         except BaseException as err:
-            if read_json(run_dir / LAUNCH_FILE).get("state") not in ("requeued", "stopped"):
+            state = read_json(run_dir / LAUNCH_FILE).get("state")
+            if state in ("requeued", "stopped"):  # submitit ends a signalled job by raising: not a failure
+                _set_run_status(run_dir, state)
+            else:
                 record_event(run_dir, "failed", error=f"{type(err).__name__}: {err}"[:500])
             raise
         record_event(run_dir, "done")

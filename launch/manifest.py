@@ -9,10 +9,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from analysis.runs import MANIFEST_FILE
 from launch.job import now, read_json
 from unizero_mt.metrics import write_json_atomic
 
-MANIFEST_FILE = "manifest.json"
 RUNS_DIR = "runs"
 
 

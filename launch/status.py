@@ -10,27 +10,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from analysis.runs import MANIFEST_FILE, RUN_FILE, RunLoadError, dotted, find_run_dirs, read_config
 from launch.job import LAUNCH_FILE, read_json
-from launch.manifest import MANIFEST_FILE
-
-
-def find_runs(root: Path) -> list[Path]:
-    """Run folders at or below ``root`` (any folder holding a run.json)."""
-    if (root / "run.json").is_file():
-        return [root]
-    return sorted(p.parent for p in root.rglob("run.json"))
 
 
 def _target_steps(run_dir: Path) -> int | None:
     """train.env_steps from the run's resolved config.yaml, to show progress."""
     try:
-        config = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
-    except (FileNotFoundError, yaml.YAMLError):
+        value = dotted(read_config(run_dir), "train.env_steps")
+    except RunLoadError:
         return None
-    value = (config.get("train") or {}).get("env_steps")
-    return int(value) if isinstance(value, int) else None
+    return value if isinstance(value, int) else None
 
 
 def _steps(env_steps: dict[str, int], target: int | None, per_game: bool) -> str:
@@ -63,8 +53,8 @@ def collect_rows(root: Path, per_game: bool = False) -> list[dict[str, str]]:
     manifest = read_json(root / MANIFEST_FILE)
     jobs = {Path(j["run_dir"]).resolve(): j for j in manifest.get("jobs", [])}
     rows = []
-    for run_dir in find_runs(root):
-        info = read_json(run_dir / "run.json")
+    for run_dir in find_run_dirs(root):
+        info = read_json(run_dir / RUN_FILE)
         job = jobs.pop(run_dir.resolve(), {})
         norm = info.get("last_normalized_mean")
         rows.append({

@@ -200,8 +200,7 @@ def launch(argv: list[str]) -> int:
     if not todo:
         return 0
     if local:
-        ok = run_local(args.sweep_dir, todo, manifest, max_parallel, args.max_requeues, args.time_min,
-                       args.signal_delay_s, cpus)
+        ok = run_local(args.sweep_dir, todo, manifest, options, max_parallel, args.max_requeues)
         return 0 if ok else 1
     submit_slurm(args.sweep_dir, todo, manifest, options, max_parallel, args.max_requeues)
     return 0

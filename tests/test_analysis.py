@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import subprocess
 import sys
 import types
@@ -13,7 +15,8 @@ import pytest
 import yaml
 from sklearn.metrics import silhouette_score
 
-from analysis import curves, runs, scaling, scores, tsne
+from analysis import curves, files, runs, scaling, scores, tsne
+from unizero_mt import metrics
 from unizero_mt.tasks.registry import GAMES, SUITES, human_normalized_score
 
 GAMES8 = SUITES["atari8"]
@@ -47,7 +50,8 @@ def write_run(run_dir: Path, name: str, nlayer: int, seed: int, games: list[str]
         for task in [*games, "all"]:
             train_rows.append({"update": i * 100, "env_steps": step, "task": task,
                                "loss_total": 1.0 / (i + 1), "loss_latent": 0.1, "loss_reward": 0.1,
-                               "loss_policy": 0.5, "loss_value": 0.3, "policy_entropy": 2.0})
+                               "loss_policy": 0.5, "loss_value": 0.3, "policy_entropy": 2.0,
+                               "grad_norm": 1.5, "skipped_updates": 0})
     pd.DataFrame(eval_rows).to_csv(run_dir / "metrics" / "eval.csv", index=False)
     pd.DataFrame(train_rows).to_csv(run_dir / "metrics" / "train.csv", index=False)
     last = [r["normalized_score"] for r in eval_rows[-len(games):]]
@@ -189,6 +193,60 @@ def test_load_one_run_and_a_list(sweep: Path) -> None:
                                        "atari8-nlayer8-seed1"]
     train = runs.load_train(sweep / "nlayer4" / "seed0")
     assert {"all", *GAMES8} == set(train["task"]) and (train["nlayer"] == 4).all()
+
+
+def test_loaders_use_the_trainer_columns(tmp_path: Path) -> None:
+    assert runs.EVAL_COLUMNS is metrics.EVAL_COLUMNS and runs.TRAIN_COLUMNS is metrics.TRAIN_COLUMNS
+    run_dir = write_run(tmp_path / "r", "r", 4, 0)
+    assert {"grad_norm", "skipped_updates"} <= set(runs.load_train(run_dir).columns)
+    path = run_dir / "metrics" / "train.csv"
+    pd.read_csv(path).drop(columns="grad_norm").to_csv(path, index=False)
+    with pytest.raises(runs.RunLoadError, match=r"train.csv: missing column\(s\) grad_norm"):
+        runs.load_train(run_dir)
+
+
+def test_two_sweeps_with_the_same_run_names(tmp_path: Path) -> None:
+    a, b = write_sweep(tmp_path / "sweepA", seeds=(0,)), write_sweep(tmp_path / "sweepB", seeds=(0,))
+    names = [f"atari8-nlayer{n}-seed0" for n in NLAYERS]
+    assert list(runs.load_runs(a).runs["run"]) == names  # one sweep keeps its names
+    both = runs.load_runs([a, b])
+    ids = [f"{s}/nlayer{n}/seed0" for n in NLAYERS for s in ("sweepA", "sweepB")]
+    assert list(both.runs["run"]) == ids
+    assert sorted(both.eval["run"].unique()) == sorted(ids) and len(both.manifests) == 2
+    out = tmp_path / "out"
+    curves.main([str(a), str(b), "--out", str(out), "--group", "suite", "--reps", "20"])
+    assert (pd.read_csv(out / "curves_per_game.csv")["n_runs"] == 2 * len(NLAYERS)).all()
+
+
+@pytest.mark.parametrize("cli", ["runs", "curves", "scaling"])
+def test_analysis_clis_exit_2_naming_the_bad_file(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                  cli: str) -> None:
+    bad = write_run(tmp_path / "bad", "bad", 4, 0)
+    (bad / "config.yaml").write_text("tasks: [unclosed\nmodel: {")  # YAML errors span several lines
+    main = {"runs": runs.main, "curves": curves.main, "scaling": scaling.main}[cli]
+    extra = [] if cli == "runs" else ["--out", str(tmp_path / "out")]
+    with pytest.raises(SystemExit) as exited:
+        main([str(bad), *extra])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and re.search(r"error: \S*bad[/\\]config.yaml: not valid YAML", err), err
+
+
+def test_csv_tables_are_replaced_atomically(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = files.write_csv_atomic(pd.DataFrame({"a": [1, 2]}), tmp_path / "table.csv")
+    assert path == tmp_path / "table.csv" and pd.read_csv(path)["a"].tolist() == [1, 2]
+    renames = []
+
+    def interrupted(src: str | Path, dst: str | Path) -> None:
+        renames.append((Path(src), Path(dst)))
+        raise OSError("interrupted")
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    with pytest.raises(OSError, match="interrupted"):
+        files.write_csv_atomic(pd.DataFrame({"a": [3]}), path)
+    assert renames[0][0].parent == tmp_path and renames[0][1] == path  # a temp file beside the table
+    assert pd.read_csv(path)["a"].tolist() == [1, 2]  # the old table is untouched
+    assert [p.name for p in tmp_path.iterdir()] == ["table.csv"]  # and the temp file is gone
 
 
 def test_runs_cli_summarizes_and_exports(sweep: Path, tmp_path: Path,

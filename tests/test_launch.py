@@ -198,6 +198,28 @@ def test_requeue_budget_is_enforced(tmp_path):
     assert launch["state"] == "stopped" and "--max-requeues" in launch["reason"]
 
 
+def test_job_stopped_past_its_budget_is_not_recorded_as_failed(tmp_path, monkeypatch):
+    """submitit ends a signalled job past its requeue budget by raising inside train()."""
+    import unizero_mt.train
+    from submitit.core.utils import UncompletedJobError
+
+    run_dir = tmp_path / "run"
+    job = TrainJob(overrides=["+experiment=smoke"], run_dir=str(run_dir), max_requeues=0)
+
+    def train_until_signalled(cfg, run_dir):
+        (run_dir / "run.json").write_text(json.dumps({"status": "failed"}))  # what train() writes on any error
+        assert job.checkpoint() is None
+        raise UncompletedJobError("Job not requeued because: timed-out too many times.")
+
+    monkeypatch.setattr(unizero_mt.train, "train", train_until_signalled)
+    monkeypatch.setattr(unizero_mt.train, "checkpoint_now", lambda: True)
+    run_dir.mkdir()
+    with pytest.raises(UncompletedJobError):
+        job()
+    assert read(run_dir / "launch.json")["state"] == "stopped"
+    assert read(run_dir / "run.json")["status"] == "stopped"
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--", "model.nlayer=3"], "use --nlayers"),
     (["--", "tasks=atari2"], "use --suite"),
