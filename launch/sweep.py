@@ -176,10 +176,12 @@ def _tag(value: str) -> str:
 
 
 def single_task_files(suite: str) -> dict[str, str]:
-    """Each game of ``suite`` -> the conf/tasks file that trains it alone with its minimal action set."""
+    """Each game of ``suite`` -> the conf/tasks file that trains it alone: an Atari game with its minimal
+    action set, a DMControl task as it is (a continuous action space has no smaller set)."""
     from omegaconf import OmegaConf
 
     from unizero_mt.hydra_app import CONFIG_DIR
+    from unizero_mt.tasks.registry import GAMES, is_continuous
 
     tasks_dir = Path(CONFIG_DIR) / "tasks"
     suite_file = tasks_dir / f"{suite}.yaml"
@@ -189,13 +191,14 @@ def single_task_files(suite: str) -> dict[str, str]:
     for path in sorted(tasks_dir.glob("*.yaml")):
         cfg = OmegaConf.load(path)
         games = list(cfg.get("games") or [])
-        if len(games) == 1 and cfg.get("full_action_space") is False:
+        if len(games) == 1 and (cfg.get("full_action_space") is False
+                                or (games[0] in GAMES and is_continuous(games))):
             alone.setdefault(games[0], path.stem)
     games = list(OmegaConf.load(suite_file).games)
     missing = [g for g in games if g not in alone]
     if missing:
         raise LaunchError(f"--single-task: no file under {tasks_dir} trains {', '.join(missing)} alone "
-                          "(games: [<game>], full_action_space: false); add one like conf/tasks/pong.yaml")
+                          "(games: [<game>], and full_action_space: false for Atari); add one like conf/tasks/pong.yaml")
     return {game: alone[game] for game in games}
 
 

@@ -99,6 +99,20 @@ def test_single_task_sweep_runs_each_game_alone_with_the_paper_settings(tmp_path
     assert set(sweep.single_task_files("minatar")) == {game for game in GAMES if game.startswith("MinAtar")}
 
 
+def test_single_task_sweep_on_dmc_runs_each_task_alone_with_the_paper_budget(tmp_path):
+    argv = ["--suite", "dmc18", "--nlayers", "2", "--single-task", "--backend", "local",
+            "--sweep-dir", str(tmp_path / "s"), "--dry-run"]
+    assert sweep.main(argv) == 0
+    jobs = manifest_jobs(tmp_path / "s")
+    assert len(jobs) == 18 and "st_cartpole_swingup_nl2_s0" in jobs
+    cfg = compose(jobs["st_cartpole_swingup_nl2_s0"]["overrides"])
+    assert cfg.tasks.games == ["cartpole_swingup"] and cfg.train.task_batch_size == sweep.SINGLE_TASK_BATCH
+    assert cfg.train.env_steps == 500_000  # conf/protocol/dmc.yaml, pulled in by every DMC task file
+    assert compose(["tasks=dmc18"]).train.env_steps == 500_000
+    assert compose(["tasks=dmc18", "train.env_steps=7"]).train.env_steps == 7
+    assert compose(["tasks=atari8"]).train.env_steps == 400_000
+
+
 def test_single_task_needs_a_task_file_per_game(tmp_path, monkeypatch):
     import unizero_mt.hydra_app
 

@@ -1,4 +1,6 @@
 # DMControl suite dmc18: the paper's 18 proprioceptive tasks (continuous actions, sampled search).
+defaults:
+  - /protocol/dmc  # the paper's 500k env steps per task
 name: dmc18
 games:
   - acrobot_swingup

@@ -1,3 +1,5 @@
 # Single-task DMControl walker-stand: observation dim 24, action dim 6.
+defaults:
+  - /protocol/dmc  # the paper's 500k env steps per task
 name: walker_stand
 games: [walker_stand]
