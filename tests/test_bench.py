@@ -75,6 +75,7 @@ def test_gpu_profile_part_that_fails_is_reported_and_the_rest_runs(capsys):
 
 def test_call_cost_counts_matmul_and_cpu_attention_flops_and_weight_bytes():
     from unizero_mt.bench.common import call_cost
+    from unizero_mt.model.packed_linear import PackedLinear
 
     linear = torch.nn.Linear(8, 16)
     x = torch.randn(4, 8)
@@ -82,6 +83,9 @@ def test_call_cost_counts_matmul_and_cpu_attention_flops_and_weight_bytes():
     assert cost.flops == 2 * 4 * 8 * 16 and cost.weight_bytes == (8 * 16 + 16) * 4
     with torch.autocast("cpu", dtype=torch.bfloat16):
         assert call_cost(lambda: linear(x)).weight_bytes == (8 * 16 + 16) * 2
+    packed = PackedLinear(8, 16)
+    with torch.no_grad():  # MKL's packed product, where this torch has it
+        assert call_cost(lambda: packed(x)).flops == 2 * 4 * 8 * 16
     q, k, v = (torch.randn(1, 2, 3, 4) for _ in range(3))  # [B, heads, T, head dim]
     mask = torch.ones(1, 1, 3, 3, dtype=torch.bool)
     attention = call_cost(lambda: torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=mask))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, 
 from unizero_mt.model import Context, WorldModel
 from unizero_mt.model.encoder import FRAME_SHAPE
 from unizero_mt.model.heads import TaskLinear
+from unizero_mt.model.packed_linear import MKL_PACKED
 from unizero_mt.model.search_inference import start_search
 from unizero_mt.precision import autocast, cpu_info
 from unizero_mt.profiling import busy_time, sync
@@ -117,10 +119,16 @@ def _cpu_attention_backward_flops(grad_out, query, key, value, *args, out_shape=
     return sdpa_backward_flop_count(grad_out, query, key, value)
 
 
-# FlopCounterMode knows the CUDA attention kernels only; these are the CPU's.
-CPU_ATTENTION_FLOPS = {
+def _packed_linear_flops(x_shape, packed_shape, weight_shape, *args, out_shape=None, **kwargs) -> int:
+    out_features, in_features = weight_shape
+    return 2 * math.prod(x_shape) * out_features
+
+
+# FlopCounterMode knows the CUDA attention kernels only; these are the CPU's, and MKL's packed Linear.
+CPU_FLOPS = {
     torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _cpu_attention_flops,
     torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward: _cpu_attention_backward_flops,
+    **({torch.ops.mkl._mkl_linear: _packed_linear_flops} if MKL_PACKED else {}),
 }
 
 
@@ -145,7 +153,7 @@ class WeightReads:
 
 def call_cost(fn: Callable[[], object]) -> CallCost:
     """FLOPs and weight bytes of one call of ``fn`` (it runs once, slowly, under the counters)."""
-    flops = FlopCounterMode(display=False, custom_mapping=CPU_ATTENTION_FLOPS)
+    flops = FlopCounterMode(display=False, custom_mapping=CPU_FLOPS)
     reads = WeightReads()
     handle = register_module_forward_hook(reads)
     try:

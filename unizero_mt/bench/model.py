@@ -8,7 +8,8 @@ Training is one forward + backward of the online model over ``batch`` sequences 
 (one node each per call) while a random tree of ``sims`` simulations grows under a full context.
 Both get their FLOPs, weight bytes, achieved GFLOP/s and efficiency against the matmul peak
 measured in the same run (same dtype, same threads). Times are busy time (``profiling.busy_time``:
-CPU time on a CPU, wall time on a GPU).
+CPU time on a CPU, wall time on a GPU). On a CPU in fp32 the recurrent step is also timed without
+the transformer's packed weights (``model/packed_linear.py``), alternating with the packed runs.
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from unizero_mt.bench.common import (OpCounter, add_common_args, call_cost, effi
                                      wall_and_busy_seconds)
 from unizero_mt.config import ModelConfig
 from unizero_mt.model import Context, WorldModel
+from unizero_mt.model.packed_linear import MKL_PACKED, use_packed_weights
 from unizero_mt.model.search_inference import start_search
 from unizero_mt.precision import autocast, precision_choice
 from unizero_mt.profiling import busy_time
@@ -64,9 +66,10 @@ def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.devic
 
 
 def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any,
-                 peak: float) -> dict[str, float]:
+                 peak: float, use_bf16: bool) -> dict[str, float]:
     roots, capacity = args.roots, args.context
     model.eval()
+    compare_packed = device.type == "cpu" and MKL_PACKED and not use_bf16
     frames = torch.randint(0, 256, (roots, 3, 64, 64), dtype=torch.uint8, device=device)
     tasks = torch.arange(roots, device=device) % args.tasks
     with torch.no_grad(), amp():
@@ -98,13 +101,21 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
     reset_peak_memory(device)
     for _ in range(args.warmup):
         search()
-    runs = [search() for _ in range(args.iters)]
+    runs, unpacked = [], []
+    for _ in range(args.iters):  # alternate, so both see the same machine load
+        runs.append(search())
+        if compare_packed:
+            use_packed_weights(model, False)
+            unpacked.append(search()[1])
+            use_packed_weights(model, True)
     with torch.no_grad(), amp():
         session, _, _ = start_search(model, frames, tasks, context, args.sims)
         with OpCounter() as counter:
             cost = call_cost(lambda: session.expand(*tree[0]))
     expand_sec = sum(r[1] for r in runs) / len(runs)
-    return {"roots": roots, "context": capacity, "sims": args.sims, "expand_kernels": counter.kernels,
+    packed = {"expand_unpacked_ms": 1e3 * sum(unpacked) / len(unpacked),
+              "packed_speedup": sum(unpacked) / len(unpacked) / expand_sec} if unpacked else {}
+    return {"roots": roots, "context": capacity, "sims": args.sims, "expand_kernels": counter.kernels, **packed,
             "root_step_ms": 1e3 * sum(r[0] for r in runs) / len(runs), "expand_ms": 1e3 * expand_sec,
             "peak_memory_mb": peak_memory_mb(device), **efficiency("expand", cost, expand_sec, peak)}
 
@@ -168,11 +179,14 @@ def main() -> None:
         print(f"nlayer {nlayer:2d} train fwd+bwd: batch {tr['batch']} x H {tr['horizon']}: "
               f"{tr['samples_per_s']:8.1f} samples/s ({tr['sec_per_step'] * 1e3:.0f} ms/step), "
               f"peak {tr['peak_memory_mb']:.0f} MB; {work_line(tr, 'train')}")
-        se = bench_search(model, args, device, amp, peak)
+        se = bench_search(model, args, device, amp, peak, use_bf16)
         print(f"nlayer {nlayer:2d} search: {se['roots']} roots, context {se['context']}: root step "
               f"{se['root_step_ms']:.1f} ms, expand {se['expand_ms']:.2f} ms/call "
               f"({se['sims']} sims, {se['expand_kernels']} kernels per call), peak {se['peak_memory_mb']:.0f} MB; "
               f"{work_line(se, 'expand')}")
+        if "packed_speedup" in se:
+            print(f"nlayer {nlayer:2d} search without packed weights: expand {se['expand_unpacked_ms']:.2f} ms/call; "
+                  f"packed weights {se['packed_speedup']:.2f}x faster")
         numbers.update({f"nlayer{nlayer}_{k}": v for k, v in {**tr, **se}.items()})
         del model
 

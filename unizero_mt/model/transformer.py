@@ -15,6 +15,9 @@ head split). A call writes its tokens' K/V at ``[start, start + T)`` and attends
 ``[0, start + T)``, either causally within the window (``mask=None``, only with ``start == 0``) or
 under an explicit boolean key mask, which is how the search attends over a root context plus a
 gathered tree path.
+
+Its Linears are ``PackedLinear``: plain ``nn.Linear`` in training, MKL-packed weights in CPU fp32
+inference, where the search multiplies a few rows at a time (``model/packed_linear.py``).
 """
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from unizero_mt.model.packed_linear import PackedLinear
 
 ROPE_BASE = 10_000.0
 
@@ -72,8 +77,8 @@ class CausalSelfAttention(nn.Module):
             raise ValueError(f"nhead={nhead} does not divide dim={dim}")
         self.nhead = nhead
         self.window_steps = window_steps
-        self.qkv = nn.Linear(dim, 3 * dim)
-        self.proj = nn.Linear(dim, dim)
+        self.qkv = PackedLinear(dim, 3 * dim)
+        self.proj = PackedLinear(dim, dim)
         self.dropout = dropout
         self.resid_drop = nn.Dropout(dropout)
 
@@ -111,9 +116,9 @@ class CausalSelfAttention(nn.Module):
 class MLP(nn.Module):
     def __init__(self, dim: int, dropout: float):
         super().__init__()
-        self.fc = nn.Linear(dim, 4 * dim)
+        self.fc = PackedLinear(dim, 4 * dim)
         self.act = nn.GELU()
-        self.proj = nn.Linear(4 * dim, dim)
+        self.proj = PackedLinear(4 * dim, dim)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:

@@ -1,0 +1,71 @@
+"""PackedLinear: the same numbers as nn.Linear, packed only where it should be, repacked when weights move."""
+import copy
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from unizero_mt.model.packed_linear import MKL_PACKED, PACK_MAX_ROWS, PackedLinear
+
+needs_mkl = pytest.mark.skipif(not MKL_PACKED, reason="this torch build has no MKL packed GEMM")
+
+
+def _layer(seed: int = 0) -> PackedLinear:
+    torch.manual_seed(seed)
+    return PackedLinear(24, 40)
+
+
+@needs_mkl
+@pytest.mark.parametrize("shape", [(16, 24), (3, 1, 24), (7, 5, 24)])
+def test_inference_takes_the_packed_path_and_matches_linear(shape):
+    layer, x = _layer(), torch.randn(*shape)
+    with torch.no_grad():
+        out = layer(x)
+    assert list(layer._packed) == [x.numel() // 24]
+    assert out.shape == (*shape[:-1], 40)
+    torch.testing.assert_close(out, F.linear(x, layer.weight, layer.bias), rtol=1e-5, atol=1e-5)
+
+
+@needs_mkl
+def test_an_optimizer_step_or_a_state_load_repacks():
+    layer, x = _layer(), torch.randn(8, 24)
+    opt = torch.optim.AdamW(layer.parameters(), lr=0.1)
+    with torch.no_grad():
+        before = layer(x)
+    layer(x).square().sum().backward()
+    opt.step()
+    with torch.no_grad():
+        after = layer(x)
+        torch.testing.assert_close(after, F.linear(x, layer.weight, layer.bias), rtol=1e-5, atol=1e-5)
+        assert not torch.allclose(before, after)
+        layer.load_state_dict(_layer(seed=1).state_dict())
+        torch.testing.assert_close(layer(x), F.linear(x, layer.weight, layer.bias), rtol=1e-5, atol=1e-5)
+        rows_changed = layer(torch.randn(3, 24))
+        assert list(layer._packed) == [8, 3] and rows_changed.shape == (3, 40)
+        layer(torch.randn(5, 24))
+        assert list(layer._packed) == [3, 5]  # the two most recent row counts
+        layer(torch.randn(PACK_MAX_ROWS + 1, 24))
+        assert list(layer._packed) == [3, 5]  # big products are not packed
+
+
+def test_training_autocast_and_disabled_packing_use_plain_linear():
+    layer, x = _layer(), torch.randn(8, 24, requires_grad=True)
+    layer(x).sum().backward()
+    assert layer._packed == {} and x.grad is not None and layer.weight.grad is not None
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        assert layer(x).dtype == torch.bfloat16 and layer._packed == {}
+    layer.use_packed = False
+    with torch.no_grad():
+        layer(x)
+    assert layer._packed == {}
+
+
+@needs_mkl
+def test_copies_share_no_packed_weight_and_keep_the_linear_state_dict():
+    layer = _layer()
+    with torch.no_grad():
+        layer(torch.randn(4, 24))
+    twin = copy.deepcopy(layer)
+    assert twin._packed == {}
+    assert set(layer.state_dict()) == set(nn.Linear(24, 40).state_dict())

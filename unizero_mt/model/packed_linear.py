@@ -1,0 +1,68 @@
+"""A Linear that multiplies with a pre-packed copy of its weight in CPU inference.
+
+The search's recurrent step feeds a handful of rows (one token per root) through every transformer
+Linear, so each product streams the whole weight for little arithmetic. A general GEMM repacks the
+weight into its kernel's panel layout on every call; MKL's packed GEMM does that once and reuses the
+packed copy (``bench model`` measures the recurrent step with and without it). A packed copy is made
+for one number of rows; the two most recent row counts are kept (a search alternates its root step
+and its expansions), and a copy is rebuilt whenever the weight changes (its version counter moves with
+every in-place update: optimizer steps, target-network updates, ``load_state_dict``).
+
+Only fp32 calls without gradients, of at most ``PACK_MAX_ROWS`` rows, on a CPU with MKL take this
+path; training, autocast, CUDA, big products (compute-bound, where packing gains little and the copy
+costs memory) and CPUs without MKL use ``F.linear`` unchanged. Results match it to float rounding.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+MKL_PACKED = torch.backends.mkl.is_available() and hasattr(torch.ops.mkl, "_mkl_linear")
+PACK_MAX_ROWS = 256  # measured 1.2-2x from 16 to 256 rows (one thread); bigger products gain little
+KEPT_ROW_COUNTS = 2
+
+
+def _cpu_autocast_on() -> bool:
+    try:
+        return torch.is_autocast_enabled("cpu")
+    except TypeError:  # torch < 2.4 has no device argument
+        return torch.is_autocast_cpu_enabled()
+
+
+class PackedLinear(nn.Linear):
+    """``nn.Linear`` (same parameters and state dict) with MKL-packed weights in CPU fp32 inference."""
+
+    def __init__(self, in_features: int, out_features: int, bias: bool = True):
+        super().__init__(in_features, out_features, bias)
+        self.use_packed = MKL_PACKED
+        self._packed: dict[int, tuple[tuple[int, int], Tensor]] = {}  # rows -> ((weight ptr, version), copy)
+
+    def _packs(self, x: Tensor) -> bool:
+        return (self.use_packed and x.device.type == "cpu" and x.dtype == torch.float32
+                and self.weight.dtype == torch.float32 and not torch.is_grad_enabled() and not _cpu_autocast_on())
+
+    def forward(self, x: Tensor) -> Tensor:
+        rows = x.numel() // self.in_features
+        if not 0 < rows <= PACK_MAX_ROWS or not self._packs(x):
+            return F.linear(x, self.weight, self.bias)
+        version = (self.weight.data_ptr(), self.weight._version)
+        hit = self._packed.pop(rows, None)
+        if hit is None or hit[0] != version:
+            hit = (version, torch.ops.mkl._mkl_reorder_linear_weight(self.weight.detach(), rows))
+        self._packed[rows] = hit  # most recent last
+        while len(self._packed) > KEPT_ROW_COUNTS:
+            del self._packed[next(iter(self._packed))]
+        return torch.ops.mkl._mkl_linear(x, hit[1], self.weight, self.bias, rows)
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()
+        return {**state, "_packed": {}}  # copies (target network, checkpoints) pack their own weights
+
+
+def use_packed_weights(model: nn.Module, on: bool) -> None:
+    """Turn the packed path of every PackedLinear in ``model`` on or off (``bench model`` compares both)."""
+    for module in model.modules():
+        if isinstance(module, PackedLinear):
+            module.use_packed = on and MKL_PACKED
+            module._packed = {}
