@@ -1,6 +1,6 @@
 """DMControl env stepping speed (uniform random actions): ``--envs`` envs of one task, and every task
 of ``dmc18`` in turn, giving the time of one batched step of the whole suite; ``--random-scores``
-reproduces the registry's random scores (10 episodes per task, seed 0)."""
+reproduces the registry's random scores (100 episodes per task, seed 0)."""
 from __future__ import annotations
 
 import argparse
@@ -12,7 +12,7 @@ from unizero_mt.config import EnvConfig
 from unizero_mt.tasks.dmc import DmcEnvs
 from unizero_mt.tasks.registry import DMC_TASKS, SUITES
 
-RANDOM_SCORE_EPISODES = 10
+RANDOM_SCORE_EPISODES = 100  # the spread is wide (ball_in_cup_catch: std ~200), so 10 misread the mean
 
 
 def steps_per_second(game: str, num_envs: int, seconds: float) -> float:
@@ -28,8 +28,9 @@ def steps_per_second(game: str, num_envs: int, seconds: float) -> float:
     return rate
 
 
-def random_score(game: str) -> float:
-    """Mean return of one episode in each of 10 envs (seeds 0..9) under uniform actions from rng seed 0."""
+def random_score(game: str) -> tuple[float, float]:
+    """Mean and standard error of one episode in each of 100 envs (seeds 0..99) under uniform actions
+    from rng seed 0."""
     envs = DmcEnvs(game, RANDOM_SCORE_EPISODES, EnvConfig(), seed=0)
     envs.reset()
     rng = np.random.default_rng(0)
@@ -37,7 +38,8 @@ def random_score(game: str) -> float:
         step = envs.step(rng.uniform(-1.0, 1.0, (envs.num_envs, envs.action_dim)))
         if step.episode_end.all():
             envs.close()
-            return float(step.episode_return.mean())
+            returns = step.episode_return
+            return float(returns.mean()), float(returns.std(ddof=1) / np.sqrt(returns.size))
 
 
 def main() -> None:
@@ -61,7 +63,8 @@ def main() -> None:
               f"{total / step_time:.0f} env-steps/s")
     if args.random_scores:
         for game in SUITES["dmc18"]:
-            print(f"  {game:24s} random {random_score(game):7.1f} (registry {DMC_TASKS[game].random_score})")
+            mean, sem = random_score(game)
+            print(f"  {game:24s} random {mean:7.1f} +- {sem:5.1f} (registry {DMC_TASKS[game].random_score})", flush=True)
 
 
 if __name__ == "__main__":

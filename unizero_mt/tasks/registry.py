@@ -13,7 +13,7 @@ actions, MinAtar's default sticky actions 0.1), measured with `minatar.random_po
 
 DMControl tasks (the paper's 18 proprioceptive tasks, continuous actions) report raw returns:
 every suite reward lies in [0, 1] per frame, so a 1,000-frame episode scores 0..``DMC_MAX_RETURN``.
-They have no human reference either; their random score is the mean return of 10 episodes of
+They have no human reference either; their random score is the mean return of 100 episodes of
 uniform actions in [-1, 1] (``python -m unizero_mt.bench dmc --random-scores``, dm-control 1.0.52).
 """
 from __future__ import annotations
@@ -55,24 +55,24 @@ DMC_MAX_RETURN = 1000.0  # 1,000 frames of reward in [0, 1]: DMC scores are raw 
 
 # The paper's DMControl table, named domain_task (e.g. cartpole_swingup); the last column is the random score.
 DMC_TASKS: dict[str, DmcTask] = {f"{t.domain}_{t.task}": t for t in [
-    DmcTask("acrobot", "swingup", 6, 1, 2.0),
-    DmcTask("cartpole", "balance", 5, 1, 327.3),
-    DmcTask("cartpole", "balance_sparse", 5, 1, 37.7),
-    DmcTask("cartpole", "swingup", 5, 1, 59.8),
+    DmcTask("acrobot", "swingup", 6, 1, 1.7),
+    DmcTask("cartpole", "balance", 5, 1, 319.6),
+    DmcTask("cartpole", "balance_sparse", 5, 1, 39.9),
+    DmcTask("cartpole", "swingup", 5, 1, 46.0),
     DmcTask("cartpole", "swingup_sparse", 5, 1, 0.0),
-    DmcTask("cheetah", "run", 17, 6, 5.4),
-    DmcTask("ball_in_cup", "catch", 8, 2, 0.0),
-    DmcTask("finger", "spin", 9, 2, 0.7),
-    DmcTask("finger", "turn_easy", 12, 2, 247.8),
-    DmcTask("finger", "turn_hard", 12, 2, 71.8),
-    DmcTask("hopper", "hop", 15, 4, 0.0),
-    DmcTask("hopper", "stand", 15, 4, 1.5),
-    DmcTask("pendulum", "swingup", 3, 1, 0.0),
-    DmcTask("reacher", "easy", 6, 2, 89.4),
-    DmcTask("reacher", "hard", 6, 2, 13.3),
-    DmcTask("walker", "run", 24, 6, 24.8),
-    DmcTask("walker", "stand", 24, 6, 134.0),
-    DmcTask("walker", "walk", 24, 6, 41.1),
+    DmcTask("cheetah", "run", 17, 6, 6.7),
+    DmcTask("ball_in_cup", "catch", 8, 2, 63.6),
+    DmcTask("finger", "spin", 9, 2, 1.2),
+    DmcTask("finger", "turn_easy", 12, 2, 147.8),
+    DmcTask("finger", "turn_hard", 12, 2, 62.2),
+    DmcTask("hopper", "hop", 15, 4, 0.1),
+    DmcTask("hopper", "stand", 15, 4, 1.7),
+    DmcTask("pendulum", "swingup", 3, 1, 1.0),
+    DmcTask("reacher", "easy", 6, 2, 54.5),
+    DmcTask("reacher", "hard", 6, 2, 11.0),
+    DmcTask("walker", "run", 24, 6, 25.1),
+    DmcTask("walker", "stand", 24, 6, 137.7),
+    DmcTask("walker", "walk", 24, 6, 40.1),
 ]}
 
 
