@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from unizero_mt.model.packed_linear import MKL_PACKED, PACK_MAX_ROWS, PackedLinear
+from unizero_mt.model.packed_linear import KEPT_ROW_COUNTS, MKL_PACKED, PACK_MAX_ROWS, PackedLinear, packed_copy_bytes
 
 needs_mkl = pytest.mark.skipif(not MKL_PACKED, reason="this torch build has no MKL packed GEMM")
 
@@ -69,3 +69,9 @@ def test_copies_share_no_packed_weight_and_keep_the_linear_state_dict():
     twin = copy.deepcopy(layer)
     assert twin._packed == {}
     assert set(layer.state_dict()) == set(nn.Linear(24, 40).state_dict())
+
+
+@needs_mkl
+def test_the_memory_bound_counts_one_weight_per_kept_row_count():
+    model = nn.Sequential(_layer(), nn.Linear(40, 3), PackedLinear(40, 8))
+    assert packed_copy_bytes(model) == KEPT_ROW_COUNTS * 4 * (40 * 24 + 8 * 40)

@@ -16,6 +16,7 @@ from unizero_mt.config import Config, ConfigError, TargetUpdate
 import numpy as np
 
 from unizero_mt.data.replay import TaskReplay, replay_nbytes
+from unizero_mt.model.packed_linear import packed_copy_bytes
 from unizero_mt.model.padded_inputs import TaskDims, prefix_masks
 from unizero_mt.model.world_model import WorldModel
 from unizero_mt.run_folder import RunFolder, RunFolderError, read_config
@@ -97,7 +98,7 @@ class MemoryPlan:
     tasks: int  # on this process
     processes: int  # training processes on this machine
     replay_bytes: int  # this process's replays, full
-    model_bytes: int  # weights, target model, gradients and AdamW moments in host RAM (0 on a GPU)
+    model_bytes: int  # weights, target model, gradients, AdamW moments, packed search weights in host RAM (0 on a GPU)
     checkpoint_bytes: int  # one checkpoint with a full replay
     available_bytes: int | None
 
@@ -139,6 +140,7 @@ def memory_plan(cfg: Config, model: WorldModel, num_actions: int, tasks: int, de
     weights = sum(p.numel() * p.element_size() for p in model.parameters())
     target = 0 if cfg.train.target == TargetUpdate.none else 1
     states = weights * (2 + target + 2)  # weights, gradients, target, two AdamW moments
+    states += packed_copy_bytes(model)  # the search's packed transformer weights (model/packed_linear.py)
     return MemoryPlan(tasks=tasks, processes=int(os.environ.get("LOCAL_WORLD_SIZE", "1")), replay_bytes=replay,
                       model_bytes=states if device.type == "cpu" else 0,
                       checkpoint_bytes=replay + weights * (1 + target + 2), available_bytes=available_ram())

@@ -6,7 +6,8 @@ weight into its kernel's panel layout on every call; MKL's packed GEMM does that
 packed copy (``bench model`` measures the recurrent step with and without it). A packed copy is made
 for one number of rows; the two most recent row counts are kept (a search alternates its root step
 and its expansions), and a copy is rebuilt whenever the weight changes (its version counter moves with
-every in-place update: optimizer steps, target-network updates, ``load_state_dict``).
+every in-place update: optimizer steps, target-network updates, ``load_state_dict``). Each kept copy
+adds about one weight's size of resident memory (measured: 190 MB for 189 MB of weights).
 
 Only fp32 calls without gradients, of at most ``PACK_MAX_ROWS`` rows, on a CPU with MKL take this
 path; training, autocast, CUDA, big products (compute-bound, where packing gains little and the copy
@@ -66,3 +67,11 @@ def use_packed_weights(model: nn.Module, on: bool) -> None:
         if isinstance(module, PackedLinear):
             module.use_packed = on and MKL_PACKED
             module._packed = {}
+
+
+def packed_copy_bytes(model: nn.Module) -> int:
+    """Most memory the packed copies of ``model``'s PackedLinears can hold (one weight's size per kept row count)."""
+    if not MKL_PACKED:
+        return 0
+    return KEPT_ROW_COUNTS * sum(m.weight.numel() * m.weight.element_size() for m in model.modules()
+                                 if isinstance(m, PackedLinear))
