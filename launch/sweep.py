@@ -198,7 +198,8 @@ def single_task_files(suite: str) -> dict[str, str]:
     missing = [g for g in games if g not in alone]
     if missing:
         raise LaunchError(f"--single-task: no file under {tasks_dir} trains {', '.join(missing)} alone "
-                          "(games: [<game>], and full_action_space: false for Atari); add one like conf/tasks/pong.yaml")
+                          "(games: [<game>], and full_action_space: false for Atari); "
+                          "add one like conf/tasks/pong.yaml")
     return {game: alone[game] for game in games}
 
 

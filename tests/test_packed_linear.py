@@ -1,5 +1,8 @@
 """PackedLinear: the same numbers as nn.Linear, packed only where it should be, repacked when weights move."""
 import copy
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -75,3 +78,25 @@ def test_copies_share_no_packed_weight_and_keep_the_linear_state_dict():
 def test_the_memory_bound_counts_one_weight_per_kept_row_count():
     model = nn.Sequential(_layer(), nn.Linear(40, 3), PackedLinear(40, 8))
     assert packed_copy_bytes(model) == KEPT_ROW_COUNTS * 4 * (40 * 24 + 8 * 40)
+
+
+@needs_mkl
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads Linux's resident-memory counter")
+def test_a_packed_copy_adds_about_one_weight_of_resident_memory():
+    """What packed_copy_bytes assumes, measured in a fresh process (freed memory there is not reused)."""
+    code = """
+import os
+import torch
+from unizero_mt.model.packed_linear import PackedLinear
+torch.set_num_threads(1)
+layers = [PackedLinear(768, 3072) for _ in range(16)]
+def resident():
+    return int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
+before = resident()
+with torch.no_grad():
+    for layer in layers:
+        layer(torch.zeros(16, 768))
+print((resident() - before) / sum(l.weight.numel() * 4 for l in layers))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert 0.5 < float(out.stdout.strip().splitlines()[-1]) < 1.5, out.stdout

@@ -120,8 +120,7 @@ def _cpu_attention_backward_flops(grad_out, query, key, value, *args, out_shape=
 
 
 def _packed_linear_flops(x_shape, packed_shape, weight_shape, *args, out_shape=None, **kwargs) -> int:
-    out_features, in_features = weight_shape
-    return 2 * math.prod(x_shape) * out_features
+    return 2 * math.prod(x_shape) * weight_shape[0]  # x [.., in] times weight [out, in]
 
 
 # FlopCounterMode knows the CUDA attention kernels only; these are the CPU's, and MKL's packed Linear.

@@ -64,7 +64,8 @@ def main() -> None:
     if args.random_scores:
         for game in SUITES["dmc18"]:
             mean, sem = random_score(game)
-            print(f"  {game:24s} random {mean:7.1f} +- {sem:5.1f} (registry {DMC_TASKS[game].random_score})", flush=True)
+            registry = DMC_TASKS[game].random_score
+            print(f"  {game:24s} random {mean:7.1f} +- {sem:5.1f} (registry {registry})", flush=True)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ packed copy (``bench model`` measures the recurrent step with and without it). A
 for one number of rows; the two most recent row counts are kept (a search alternates its root step
 and its expansions), and a copy is rebuilt whenever the weight changes (its version counter moves with
 every in-place update: optimizer steps, target-network updates, ``load_state_dict``). Each kept copy
-adds about one weight's size of resident memory (measured: 190 MB for 189 MB of weights).
+adds about one weight's size of resident memory (``packed_copy_bytes``, the bound the run's RAM plan uses;
+a test measures it).
 
 Only fp32 calls without gradients, of at most ``PACK_MAX_ROWS`` rows, on a CPU with MKL take this
 path; training, autocast, CUDA, big products (compute-bound, where packing gains little and the copy
@@ -20,7 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 MKL_PACKED = torch.backends.mkl.is_available() and hasattr(torch.ops.mkl, "_mkl_linear")
-PACK_MAX_ROWS = 256  # measured 1.2-2x from 16 to 256 rows (one thread); bigger products gain little
+PACK_MAX_ROWS = 256  # covers the search's products (16 and 144 rows at the reference config)
 KEPT_ROW_COUNTS = 2
 
 
@@ -52,7 +53,7 @@ class PackedLinear(nn.Linear):
         if hit is None or hit[0] != version:
             hit = (version, torch.ops.mkl._mkl_reorder_linear_weight(self.weight.detach(), rows))
         self._packed[rows] = hit  # most recent last
-        while len(self._packed) > KEPT_ROW_COUNTS:
+        if len(self._packed) > KEPT_ROW_COUNTS:
             del self._packed[next(iter(self._packed))]
         return torch.ops.mkl._mkl_linear(x, hit[1], self.weight, self.bias, rows)
 

@@ -53,7 +53,8 @@ def _minatar(name: str, game: str, random_score: float) -> GameInfo:
 
 DMC_MAX_RETURN = 1000.0  # 1,000 frames of reward in [0, 1]: DMC scores are raw returns in [0, 1000]
 
-# The paper's DMControl table, named domain_task (e.g. cartpole_swingup); the last column is the random score.
+# The paper's 18 DMControl tasks, named domain_task (e.g. cartpole_swingup): observation and action sizes,
+# then the measured random score (100 episodes, see the module docstring).
 DMC_TASKS: dict[str, DmcTask] = {f"{t.domain}_{t.task}": t for t in [
     DmcTask("acrobot", "swingup", 6, 1, 1.7),
     DmcTask("cartpole", "balance", 5, 1, 319.6),
