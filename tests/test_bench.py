@@ -49,7 +49,7 @@ def test_gpu_profile_code_path_runs_quick_on_cpu(tmp_path):
     numbers = result["numbers"]
     assert result["config"]["failed"] == []
     for key in ("collect_env_steps_per_s", "updates_per_s", "projected_collect_hours", "projected_train_hours",
-                "tree_cpu_way_us_per_sim", "tree_accelerator_way_us_per_sim"):
+                "tree_cpu_way_us_per_sim", "tree_accelerator_way_us_per_sim", "step_eager_ms"):
         assert 0 < numbers[key] < float("inf"), key
     assert numbers["tree_accelerator_way_kernels_per_sim"] < numbers["tree_cpu_way_kernels_per_sim"]
 
@@ -104,7 +104,9 @@ def test_recurrent_step_cost_grows_by_one_block_per_layer():
     for nlayer in (1, 2):
         torch.manual_seed(0)
         cfg = ModelConfig(latent_dim=d, nlayer=nlayer, nhead=2, encoder_channels=8, head_hidden=16)
-        costs.append(recurrent_step_cost(WorldModel(cfg, 2, 6, horizon).eval(), tasks, context, 5, bf16=False))
+        cost, kernel_s = recurrent_step_cost(WorldModel(cfg, 2, 6, horizon).eval(), tasks, context, 5, bf16=False)
+        costs.append(cost)
+        assert kernel_s > 0
     start = 2 * context + 1  # keys before the new tokens: the context's, then the root's latent (on a CPU
     # the session reads only the path's filled slots)
     linear = 2 * roots * 12 * d * d  # qkv 3D^2 + proj D^2 + MLP 8D^2 multiply-adds per token
@@ -123,10 +125,62 @@ def test_matmul_peak_and_efficiency_figures():
                        "step_weight_gb_per_s": 0.2, "step_efficiency": 0.25}
 
 
+def test_kernel_seconds_counts_matmul_time_and_leaves_elementwise_work_out():
+    import time
+
+    from unizero_mt.bench.common import CallCost, efficiency, kernel_seconds
+
+    cpu = torch.device("cpu")
+    a = torch.randn(384, 384)
+    big = torch.randn(4_000_000)
+
+    def matmuls() -> None:
+        for _ in range(4):
+            a @ a
+
+    def elementwise() -> None:
+        for _ in range(4):
+            big.exp().sin()
+
+    start = time.process_time()
+    matmuls()
+    matmul_time = time.process_time() - start
+    assert 0.3 * matmul_time < kernel_seconds(matmuls, cpu, calls=3, warmup=1) < 3 * matmul_time + 0.01
+    assert kernel_seconds(elementwise, cpu) == 0
+    figures = efficiency("step", CallCost(flops=2e9, weight_bytes=1e8), seconds=0.5, peak_gflop_per_s=16.0,
+                         kernel_s=0.25)
+    assert figures["step_kernel_share"] == 0.5 and figures["step_kernel_efficiency"] == 0.5
+    assert figures["step_kernel_ms"] == 250.0
+
+
 def test_model_bench_quick_writes_efficiency_figures(tmp_path):
     out = tmp_path / "model.json"
     printed = bench("model", "--quick", "--nlayer", "1", "--sims", "2", "--iters", "1", "--json", str(out))
     numbers = json.loads(out.read_text())["numbers"]
     for name in ("nlayer1_expand", "nlayer1_train"):
         assert numbers[f"{name}_gflop"] > 0 and 0 < numbers[f"{name}_efficiency"] < 1
-    assert "% of peak" in printed and "torch capability" in printed
+        assert 0 < numbers[f"{name}_kernel_share"] <= 1.05 and numbers[f"{name}_kernel_efficiency"] > 0
+    assert "% of peak" in printed and "torch capability" in printed and "kernels, which run at" in printed
+
+
+def test_random_tree_expands_node_k_at_call_k_from_an_existing_node():
+    from unizero_mt.bench.step_capture import random_tree
+
+    tree = random_tree(roots=3, sims=6, actions=4, device=torch.device("cpu"))
+    assert len(tree) == 6
+    for k, (parent, action, node) in enumerate(tree, start=1):
+        assert node.tolist() == [k] * 3
+        assert all(0 <= p < k for p in parent.tolist()) and all(0 <= a < 4 for a in action.tolist())
+
+
+@pytest.mark.slow
+def test_step_ways_times_a_compiled_step_on_cpu():
+    from unizero_mt.bench.step_capture import step_ways
+    from unizero_mt.hydra_app import compose
+
+    cfg = compose(["tasks=atari2", "+experiment=smoke", "env.num_envs=2", "search.num_simulations=4",
+                   "train.device=cpu"])
+    numbers = step_ways(cfg, torch.device("cpu"), ("eager", "cuda_graph", "compile"), repeats=1)
+    assert numbers["step_roots"] == 4 and numbers["step_sims"] == 4
+    assert numbers["step_eager_ms"] > 0 and numbers["step_compile_ms"] > 0 and numbers["step_compile_speedup"] > 0
+    assert "step_cuda_graph_ms" not in numbers  # needs CUDA

@@ -65,6 +65,13 @@ def test_training_autocast_and_disabled_packing_use_plain_linear():
 
 
 @needs_mkl
+def test_a_compiled_layer_traces_the_plain_product_in_inference():
+    layer, x = _layer(), torch.randn(8, 24)
+    compiled = torch.compile(layer)
+    with torch.no_grad():
+        torch.testing.assert_close(compiled(x), F.linear(x, layer.weight, layer.bias))
+
+
 def test_copies_share_no_packed_weight_and_keep_the_linear_state_dict():
     layer = _layer()
     with torch.no_grad():

@@ -7,7 +7,8 @@ transformer, conv encoder with 64 channels). "search_tree" is the search minus i
 Throughput is timed first with no stage timer; the split comes from a second pass whose timer
 synchronizes the device around every stage (``split_pass_slowdown`` is its extra cost).
 The recurrent step (one ``session.expand`` for all roots) also gets its FLOPs, weight bytes,
-achieved GFLOP/s and efficiency against the matmul peak measured in the same run.
+achieved GFLOP/s and efficiency against the matmul peak measured in the same run, and the share of
+its time in matmul, convolution and attention kernels with their own efficiency.
 """
 from __future__ import annotations
 
@@ -58,10 +59,10 @@ def measure_collect(cfg: Config, device: torch.device, steps: int, warmup: int) 
     numbers["tree_share_of_search"] = split["search_tree"] / (split["search_tree"] + split["search_model"]
                                                               + split["root_step"])
     sims = cfg.search.num_simulations
-    cost = recurrent_step_cost(model, actor.task_ids, cfg.search.infer_context, sims, actor.bf16)
+    cost, kernel_s = recurrent_step_cost(model, actor.task_ids, cfg.search.infer_context, sims, actor.bf16)
     numbers["matmul_peak_gflop_per_s"] = matmul_peak(device, actor.bf16)
     step_busy = timer.busy["search_model"] / steps / sims
-    numbers.update(efficiency("recurrent_step", cost, step_busy, numbers["matmul_peak_gflop_per_s"]))
+    numbers.update(efficiency("recurrent_step", cost, step_busy, numbers["matmul_peak_gflop_per_s"], kernel_s))
     numbers["recurrent_step_ms"] = 1e3 * split["search_model"] / sims
     numbers["recurrent_step_busy_ms"] = 1e3 * step_busy
     numbers["ms_per_root"] = 1e3 * elapsed / steps / actor.num_slots  # one env step of one env, all included

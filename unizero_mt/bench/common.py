@@ -164,10 +164,10 @@ def call_cost(fn: Callable[[], object]) -> CallCost:
 
 
 def recurrent_step_cost(model: WorldModel, task_ids: torch.Tensor, context_steps: int, num_simulations: int,
-                        bf16: bool) -> CallCost:
+                        bf16: bool) -> tuple[CallCost, float]:
     """The work of one ``session.expand`` of a root's first child, for roots of ``task_ids`` [R]
-    under full contexts. Deeper nodes attend over more keys, up to the model's step window; the
-    linears, which dominate, cost the same at every depth."""
+    under full contexts, and its ``kernel_seconds``. Deeper nodes attend over more keys, up to the
+    model's step window; the linears, which dominate, cost the same at every depth."""
     device, roots = task_ids.device, task_ids.shape[0]
     action_size = model.num_actions if model.continuous else None
     if model.continuous:
@@ -181,7 +181,11 @@ def recurrent_step_cost(model: WorldModel, task_ids: torch.Tensor, context_steps
     child = torch.ones(roots, dtype=torch.long, device=device)
     with torch.no_grad(), autocast(device, bf16):
         session, _, _ = start_search(model, frames, task_ids, context, num_simulations)
-        return call_cost(lambda: session.expand(child - 1, action, child))
+
+        def expand() -> None:
+            session.expand(child - 1, action, child)
+
+        return call_cost(expand), kernel_seconds(expand, device, calls=10, warmup=1)
 
 
 def matmul_peak(device: torch.device, bf16: bool, size: int | None = None, repeats: int = 5) -> float:
@@ -194,13 +198,57 @@ def matmul_peak(device: torch.device, bf16: bool, size: int | None = None, repea
     return 2 * n ** 3 / min(wall_and_busy_seconds(lambda: a @ b, 1, device)[1] for _ in range(repeats)) / 1e9
 
 
-def efficiency(name: str, cost: CallCost, seconds: float, peak_gflop_per_s: float) -> dict[str, float]:
+def _is_kernel(op: str) -> bool:
+    """Whether a profiled op is one of those that carry the FLOPs: a matmul, a convolution or attention."""
+    name = op.rsplit("::", 1)[-1]
+    return (name in ("mm", "addmm", "bmm", "baddbmm", "_mkl_linear") or "convolution" in name
+            or name.startswith("_scaled_dot_product") or name.startswith("_efficient_attention")
+            or name.startswith("_flash_attention"))
+
+
+def _own_device_micros(event: Any) -> float:
+    if hasattr(event, "self_device_time_total"):
+        return event.self_device_time_total
+    return event.self_cuda_time_total  # torch < 2.4
+
+
+def kernel_seconds(fn: Callable[[], object], device: torch.device, calls: int = 1, warmup: int = 0) -> float:
+    """Seconds one call of ``fn`` (the mean of ``calls``, after ``warmup`` unprofiled ones) spends
+    inside its matmul, convolution and attention ops, from ``torch.profiler`` (their own CPU time on
+    a CPU, the device time of their kernels on a GPU).
+
+    What is left of the call's busy time is everything else: elementwise ops, norms, indexing,
+    copies, Python and dispatch. Kernel time over FLOPs says how fast the kernels themselves run.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    cuda = device.type == "cuda"
+    activities = [ProfilerActivity.CPU, *([ProfilerActivity.CUDA] if cuda else [])]
+    for _ in range(warmup):
+        fn()
+    with profile(activities=activities) as prof:
+        for _ in range(calls):
+            fn()
+        sync(device)
+    micros = sum(_own_device_micros(e) if cuda else e.self_cpu_time_total
+                 for e in prof.key_averages() if _is_kernel(e.key))
+    return micros / 1e6 / calls
+
+
+def efficiency(name: str, cost: CallCost, seconds: float, peak_gflop_per_s: float,
+               kernel_s: float | None = None) -> dict[str, float]:
     """The machine-neutral figures of a call that takes ``seconds`` of busy time, against a peak
-    measured the same way; ``name`` prefixes the keys."""
+    measured the same way; ``name`` prefixes the keys. With ``kernel_s`` (``kernel_seconds``), also
+    the kernels' share of the call and their own efficiency: a call can be slow because its kernels
+    run far from the peak, or because time goes outside them."""
     achieved = cost.flops / seconds / 1e9
-    return {f"{name}_gflop": cost.flops / 1e9, f"{name}_weight_mb": cost.weight_bytes / 1e6,
-            f"{name}_gflop_per_s": achieved, f"{name}_weight_gb_per_s": cost.weight_bytes / seconds / 1e9,
-            f"{name}_efficiency": achieved / peak_gflop_per_s}
+    figures = {f"{name}_gflop": cost.flops / 1e9, f"{name}_weight_mb": cost.weight_bytes / 1e6,
+               f"{name}_gflop_per_s": achieved, f"{name}_weight_gb_per_s": cost.weight_bytes / seconds / 1e9,
+               f"{name}_efficiency": achieved / peak_gflop_per_s}
+    if kernel_s:
+        figures.update({f"{name}_kernel_ms": 1e3 * kernel_s, f"{name}_kernel_share": kernel_s / seconds,
+                        f"{name}_kernel_efficiency": cost.flops / kernel_s / 1e9 / peak_gflop_per_s})
+    return figures
 
 
 def reset_peak_memory(device: torch.device) -> None:

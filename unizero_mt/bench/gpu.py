@@ -6,8 +6,10 @@ atari8, nlayer 12 (multitask model: D=768, 12 heads, 256 encoder channels), 8 en
 50 simulations, 8 x 32 windows of H=10. Projects the wall time of atari8 x 400k env steps per task (``train.env_steps``)
 at replay ratio 0.25 (collection and updates alternate in one process; evaluation not included).
 Also times the search tree alone (64 roots x 18 actions x 50 simulations, fake model) both ways a
-search can run, to confirm on the GPU which is faster there. Designed to finish in a few minutes
-on an H100-class GPU; ``--quick`` shrinks everything so the same code path can be checked on a CPU.
+search can run, to confirm on the GPU which is faster there, and the recurrent step eager, replayed
+from a captured CUDA graph and under ``torch.compile`` (``bench.step_capture``). Designed to finish
+in a few minutes on an H100-class GPU; ``--quick`` shrinks everything so the same code path can be
+checked on a CPU.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from typing import Callable
 from unizero_mt.bench.collect import measure_collect
 from unizero_mt.bench.common import add_common_args, report, setup
 from unizero_mt.bench.search import tree_overhead_both_ways
+from unizero_mt.bench.step_capture import step_ways
 from unizero_mt.bench.train import measure_train
 from unizero_mt.config import SearchConfig
 from unizero_mt.hydra_app import compose
@@ -57,6 +60,9 @@ def main() -> None:
     failures: list[str] = []
     trees = run_phase("tree", lambda: tree_overhead_both_ways(roots, 18, SearchConfig(num_simulations=sims),
                                                               3, device), failures)
+    # A CPU checks the code path eagerly: its compile takes minutes and it has no graphs.
+    ways = ("eager",) if args.quick and device.type != "cuda" else ("eager", "cuda_graph", "compile")
+    step = run_phase("step", lambda: step_ways(cfg, device, ways), failures)
     collect = run_phase("collect", lambda: measure_collect(cfg, device, steps, warmup=2), failures)
     learn = run_phase("train", lambda: measure_train(cfg, device, updates, warmup=2), failures)
 
@@ -77,6 +83,7 @@ def main() -> None:
     for prefix, part in (("collect_", collect), ("train_", learn)):
         numbers.update({prefix + k: v for k, v in (part or {}).items()
                         if k.startswith(("split_", "recurrent_step_", "update_", "matmul_peak"))})
+    numbers.update(step or {})
     for way, t in (trees or {}).items():
         numbers.update({f"tree_{way}_us_per_sim": t["us_per_sim"], f"tree_{way}_kernels_per_sim": t["kernels_per_sim"]})
     report("gpu profile", {"overrides": overrides, "env_steps_per_task": cfg.train.env_steps,

@@ -7,14 +7,15 @@ Training is one forward + backward of the online model over ``batch`` sequences 
 (``tasks`` tasks, equal shares). The recurrent step is ``session.expand`` over ``roots`` roots
 (one node each per call) while a random tree of ``sims`` simulations grows under a full context.
 Both get their FLOPs, weight bytes, achieved GFLOP/s and efficiency against the matmul peak
-measured in the same run (same dtype, same threads). Times are busy time (``profiling.busy_time``:
-CPU time on a CPU, wall time on a GPU). On a CPU in fp32 the recurrent step is also timed without
-the transformer's packed weights (``model/packed_linear.py``), alternating with the packed runs.
+measured in the same run (same dtype, same threads), and the share of their time spent in matmul,
+convolution and attention kernels (``bench.common.kernel_seconds``) with those kernels' own
+efficiency. Times are busy time (``profiling.busy_time``: CPU time on a CPU, wall time on a GPU).
+On a CPU in fp32 the recurrent step is also timed without the transformer's packed weights
+(``model/packed_linear.py``), alternating with the packed runs.
 """
 from __future__ import annotations
 
 import argparse
-import random
 import sys
 from dataclasses import asdict
 from functools import partial
@@ -22,9 +23,10 @@ from typing import Any, Callable
 
 import torch
 
-from unizero_mt.bench.common import (OpCounter, add_common_args, call_cost, efficiency, machine_line, matmul_peak,
-                                     peak_memory_mb, report, reset_peak_memory, seconds_for, setup, sync,
+from unizero_mt.bench.common import (OpCounter, add_common_args, call_cost, efficiency, kernel_seconds, machine_line,
+                                     matmul_peak, peak_memory_mb, report, reset_peak_memory, seconds_for, setup, sync,
                                      wall_and_busy_seconds)
+from unizero_mt.bench.step_capture import random_tree
 from unizero_mt.config import ModelConfig
 from unizero_mt.model import Context, WorldModel
 from unizero_mt.model.packed_linear import MKL_PACKED, use_packed_weights
@@ -62,7 +64,8 @@ def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.devic
     reset_peak_memory(device)
     sec = _timed(step, device, args.warmup, args.iters)
     return {"batch": batch, "horizon": args.horizon, "sec_per_step": sec, "samples_per_s": batch / sec,
-            "peak_memory_mb": peak_memory_mb(device), **efficiency("train", call_cost(step), sec, peak)}
+            "peak_memory_mb": peak_memory_mb(device),
+            **efficiency("train", call_cost(step), sec, peak, kernel_seconds(step, device))}
 
 
 def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any,
@@ -76,15 +79,7 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
         context = Context(model.encode(frames.repeat(capacity, 1, 1, 1)).view(capacity, roots, -1).transpose(0, 1),
                           torch.randint(0, NUM_ACTIONS, (roots, capacity), device=device),
                           torch.full((roots,), capacity, device=device))
-    rng = random.Random(0)
-    depth = [[0] for _ in range(roots)]
-    tree = []
-    for k in range(1, args.sims + 1):
-        parent = [rng.randrange(len(depth[r])) for r in range(roots)]
-        for r in range(roots):
-            depth[r].append(depth[r][parent[r]] + 1)
-        tree.append((torch.tensor(parent, device=device), torch.randint(0, NUM_ACTIONS, (roots,), device=device),
-                     torch.full((roots,), k, device=device)))
+    tree = random_tree(roots, args.sims, NUM_ACTIONS, device)
 
     def search() -> tuple[float, float]:
         with torch.no_grad(), amp():
@@ -112,17 +107,22 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
         session, _, _ = start_search(model, frames, tasks, context, args.sims)
         with OpCounter() as counter:
             cost = call_cost(lambda: session.expand(*tree[0]))
+        kernel_s = kernel_seconds(lambda: session.expand(*tree[0]), device, calls=10, warmup=1)
     expand_sec = sum(r[1] for r in runs) / len(runs)
     packed = {"expand_unpacked_ms": 1e3 * sum(unpacked) / len(unpacked),
               "packed_speedup": sum(unpacked) / len(unpacked) / expand_sec} if unpacked else {}
     return {"roots": roots, "context": capacity, "sims": args.sims, "expand_kernels": counter.kernels, **packed,
             "root_step_ms": 1e3 * sum(r[0] for r in runs) / len(runs), "expand_ms": 1e3 * expand_sec,
-            "peak_memory_mb": peak_memory_mb(device), **efficiency("expand", cost, expand_sec, peak)}
+            "peak_memory_mb": peak_memory_mb(device), **efficiency("expand", cost, expand_sec, peak, kernel_s)}
 
 
 def work_line(numbers: dict[str, float], name: str) -> str:
-    return (f"{numbers[name + '_gflop']:.3g} GFLOP, {numbers[name + '_weight_mb']:.1f} MB weights per call, "
+    line = (f"{numbers[name + '_gflop']:.3g} GFLOP, {numbers[name + '_weight_mb']:.1f} MB weights per call, "
             f"{numbers[name + '_gflop_per_s']:.1f} GFLOP/s = {100 * numbers[name + '_efficiency']:.1f}% of peak")
+    if name + "_kernel_share" in numbers:  # absent when the profiler saw no kernel time
+        line += (f"; {100 * numbers[name + '_kernel_share']:.0f}% of the time in matmul/conv/attention kernels, "
+                 f"which run at {100 * numbers[name + '_kernel_efficiency']:.0f}% of peak")
+    return line
 
 
 def parameter_counts(cfg: ModelConfig, tasks: int, horizon: int) -> dict[int, dict[str, int]]:

@@ -115,7 +115,8 @@ def tree_overhead_both_ways(roots: int, actions: int, cfg: SearchConfig, repeats
     return result
 
 
-def _random_context(model_cfg: ModelConfig, roots: int, actions: int, steps: int, device: torch.device) -> Context:
+def random_context(model_cfg: ModelConfig, roots: int, actions: int, steps: int, device: torch.device) -> Context:
+    """A full context of ``steps`` random SimNorm-like latents and actions per root, seeded."""
     g = torch.Generator().manual_seed(0)
     return Context(torch.softmax(torch.randn(roots, steps, model_cfg.latent_dim, generator=g), -1).to(device),
                    torch.randint(0, actions, (roots, steps), generator=g).to(device),
@@ -133,7 +134,7 @@ def full_search(model_cfg: ModelConfig, roots: int, actions: int, num_tasks: int
     frames = torch.randint(0, 256, (roots, 3, 64, 64), dtype=torch.uint8, generator=g).to(device)
     task_ids = (torch.arange(roots) % num_tasks).to(device)
     c = cfg.infer_context
-    context = _random_context(model_cfg, roots, actions, c, device)
+    context = random_context(model_cfg, roots, actions, c, device)
     legal = torch.ones(roots, actions, dtype=torch.bool, device=device)
     rebuilt = torch.randn(roots, 2 * c + 2, model_cfg.latent_dim, generator=g).to(device)
     best: dict = {}

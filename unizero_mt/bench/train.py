@@ -6,14 +6,15 @@ Default: the reference config (2 Atari tasks x 32 windows x H=10 = batch 64, 768
 transformer, conv encoder with 64 channels); replay filled with random frames. Throughput is
 timed first with no stage timer, the split in a second pass (``split_pass_slowdown``). The update
 also gets its FLOPs (targets, forward and backward), forward weight bytes, achieved GFLOP/s and
-efficiency against the matmul peak measured in the same run.
+efficiency against the matmul peak measured in the same run, and the share of its time in
+matmul, convolution and attention kernels with their own efficiency (one profiled update).
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from unizero_mt.bench.common import (bench_main, call_cost, efficiency, matmul_peak, peak_memory_mb,
+from unizero_mt.bench.common import (bench_main, call_cost, efficiency, kernel_seconds, matmul_peak, peak_memory_mb,
                                      reset_peak_memory, seconds_for, wall_and_busy_seconds)
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
@@ -68,7 +69,8 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     numbers.update({f"split_{k}_s": v / updates for k, v in timer.totals.items()})
     timer = learner.timer = None
     numbers["matmul_peak_gflop_per_s"] = matmul_peak(device, learner.bf16)
-    numbers.update(efficiency("update", call_cost(update), busy / updates, numbers["matmul_peak_gflop_per_s"]))
+    numbers.update(efficiency("update", call_cost(update), busy / updates, numbers["matmul_peak_gflop_per_s"],
+                              kernel_seconds(update, device)))
     numbers["busy_seconds_per_update"] = busy / updates
     numbers["ms_per_window"] = 1e3 * elapsed / updates / batch
     numbers["busy_ms_per_window"] = 1e3 * busy / updates / batch

@@ -32,6 +32,13 @@ def _cpu_autocast_on() -> bool:
         return torch.is_autocast_cpu_enabled()
 
 
+def _compiling() -> bool:
+    compiler = getattr(torch, "compiler", None)
+    if compiler is not None and hasattr(compiler, "is_compiling"):
+        return compiler.is_compiling()
+    return torch._dynamo.is_compiling()  # torch < 2.3
+
+
 class PackedLinear(nn.Linear):
     """``nn.Linear`` (same parameters and state dict) with MKL-packed weights in CPU fp32 inference."""
 
@@ -41,8 +48,10 @@ class PackedLinear(nn.Linear):
         self._packed: dict[int, tuple[tuple[int, int], Tensor]] = {}  # rows -> ((weight ptr, version), copy)
 
     def _packs(self, x: Tensor) -> bool:
+        # Under torch.compile the plain product is traced: Inductor cannot lower a packed copy made outside it.
         return (self.use_packed and x.device.type == "cpu" and x.dtype == torch.float32
-                and self.weight.dtype == torch.float32 and not torch.is_grad_enabled() and not _cpu_autocast_on())
+                and self.weight.dtype == torch.float32 and not torch.is_grad_enabled() and not _cpu_autocast_on()
+                and not _compiling())
 
     def forward(self, x: Tensor) -> Tensor:
         rows = x.numel() // self.in_features
