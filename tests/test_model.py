@@ -368,3 +368,22 @@ def test_expand_runs_two_single_token_passes(model):
     finally:
         hook.remove()
     assert seen == [(2, 1, D)] * 6
+
+
+def test_encoder_in_place_activations_give_the_out_of_place_gradients():
+    import copy
+
+    from unizero_mt.model.encoder import Encoder
+
+    torch.manual_seed(0)
+    encoder = Encoder(ModelConfig(latent_dim=32, encoder_channels=8, encoder_res_blocks=1))
+    reference = copy.deepcopy(encoder)
+    for module in reference.modules():
+        if isinstance(module, torch.nn.LeakyReLU):
+            module.inplace = False
+    assert any(isinstance(m, torch.nn.LeakyReLU) and m.inplace for m in encoder.modules())
+    frames = torch.randint(0, 256, (5, 3, 64, 64), dtype=torch.uint8)
+    for model in (encoder, reference):
+        model(frames).square().sum().backward()
+    for (name, p), q in zip(encoder.named_parameters(), reference.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, msg=name)
