@@ -36,6 +36,7 @@ def test_collect_and_train_benches_write_json_and_compare_to_a_baseline(tmp_path
     assert {"split_sample_s", "split_targets_s", "split_forward_backward_s", "split_optimizer_s",
             "split_ema_s"} <= set(split)
     assert 0 < numbers["busy_ms_per_root"] and 0 < split["busy_ms_per_window"]
+    assert 0 < split["encoder_mflop_per_frame"] / 1e3 < split["update_gflop"]  # one frame, a part of the update
     for part, name in ((numbers, "recurrent_step"), (split, "update")):
         assert part[f"{name}_gflop"] > 0 and part[f"{name}_weight_mb"] > 0
         assert part[f"{name}_efficiency"] == pytest.approx(
@@ -164,7 +165,7 @@ def test_model_bench_quick_writes_efficiency_figures(tmp_path):
 
 
 def test_random_tree_expands_node_k_at_call_k_from_an_existing_node():
-    from unizero_mt.bench.step_capture import random_tree
+    from unizero_mt.bench.search import random_tree
 
     tree = random_tree(roots=3, sims=6, actions=4, device=torch.device("cpu"))
     assert len(tree) == 6

@@ -26,7 +26,7 @@ import torch
 from unizero_mt.bench.common import (OpCounter, add_common_args, call_cost, efficiency, kernel_seconds, machine_line,
                                      matmul_peak, peak_memory_mb, report, reset_peak_memory, seconds_for, setup, sync,
                                      wall_and_busy_seconds)
-from unizero_mt.bench.step_capture import random_tree
+from unizero_mt.bench.search import random_tree
 from unizero_mt.config import ModelConfig
 from unizero_mt.model import Context, WorldModel
 from unizero_mt.model.packed_linear import MKL_PACKED, use_packed_weights

@@ -19,6 +19,7 @@ Times are the minimum over repeats, on one thread.
 from __future__ import annotations
 
 import argparse
+import random
 import time
 from pathlib import Path
 
@@ -115,12 +116,29 @@ def tree_overhead_both_ways(roots: int, actions: int, cfg: SearchConfig, repeats
     return result
 
 
+Expansion = tuple[Tensor, Tensor, Tensor]  # parent [R], action [R], node [R] (long)
+
+
 def random_context(model_cfg: ModelConfig, roots: int, actions: int, steps: int, device: torch.device) -> Context:
     """A full context of ``steps`` random SimNorm-like latents and actions per root, seeded."""
     g = torch.Generator().manual_seed(0)
     return Context(torch.softmax(torch.randn(roots, steps, model_cfg.latent_dim, generator=g), -1).to(device),
                    torch.randint(0, actions, (roots, steps), generator=g).to(device),
                    torch.full((roots,), steps, dtype=torch.long).to(device))
+
+
+def random_tree(roots: int, sims: int, actions: int, device: torch.device, seed: int = 0) -> list[Expansion]:
+    """``sims`` expansions per root, each of a uniformly drawn existing node: node k is expanded at call k."""
+    rng = random.Random(seed)
+    sizes = [1] * roots
+    tree = []
+    for k in range(1, sims + 1):
+        parent = [rng.randrange(sizes[r]) for r in range(roots)]
+        sizes = [s + 1 for s in sizes]
+        tree.append((torch.tensor(parent, device=device), torch.tensor([rng.randrange(actions) for _ in range(roots)],
+                                                                       device=device),
+                     torch.full((roots,), k, device=device)))
+    return tree
 
 
 @torch.no_grad()

@@ -8,7 +8,6 @@ inputs. The search uses neither capture nor compile; this measures whether eithe
 """
 from __future__ import annotations
 
-import random
 import time
 from contextlib import nullcontext
 from typing import Callable
@@ -16,29 +15,13 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from unizero_mt.bench.search import random_context
+from unizero_mt.bench.search import Expansion, random_context, random_tree
 from unizero_mt.config import Config
 from unizero_mt.model.encoder import FRAME_SHAPE
 from unizero_mt.model.search_inference import TreeSession, start_search
 from unizero_mt.precision import uses_bf16
 from unizero_mt.profiling import sync
 from unizero_mt.run_setup import build_model, legal_actions
-
-Expansion = tuple[Tensor, Tensor, Tensor]  # parent [R], action [R], node [R] (long)
-
-
-def random_tree(roots: int, sims: int, actions: int, device: torch.device, seed: int = 0) -> list[Expansion]:
-    """``sims`` expansions per root, each of a uniformly drawn existing node: node k is expanded at call k."""
-    rng = random.Random(seed)
-    sizes = [1] * roots
-    tree = []
-    for k in range(1, sims + 1):
-        parent = [rng.randrange(sizes[r]) for r in range(roots)]
-        sizes = [s + 1 for s in sizes]
-        tree.append((torch.tensor(parent, device=device), torch.tensor([rng.randrange(actions) for _ in range(roots)],
-                                                                       device=device),
-                     torch.full((roots,), k, device=device)))
-    return tree
 
 
 def _ms_per_call(expand: Callable[[Tensor, Tensor, Tensor], object], tree: list[Expansion],

@@ -19,6 +19,7 @@ from unizero_mt.bench.common import (bench_main, call_cost, efficiency, kernel_s
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner
+from unizero_mt.model.encoder import FRAME_SHAPE
 from unizero_mt.precision import precision_choice
 from unizero_mt.profiling import StageTimer, stage
 from unizero_mt.run_setup import build_model, legal_actions
@@ -71,6 +72,10 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     numbers["matmul_peak_gflop_per_s"] = matmul_peak(device, learner.bf16)
     numbers.update(efficiency("update", call_cost(update), busy / updates, numbers["matmul_peak_gflop_per_s"],
                               kernel_seconds(update, device)))
+    if not model.continuous:  # the encoder's share of the update's FLOPs, for reading them
+        frame = torch.zeros(1, *FRAME_SHAPE, dtype=torch.uint8, device=device)
+        with torch.no_grad():
+            numbers["encoder_mflop_per_frame"] = call_cost(lambda: model.encode(frame)).flops / 1e6
     numbers["busy_seconds_per_update"] = busy / updates
     numbers["ms_per_window"] = 1e3 * elapsed / updates / batch
     numbers["busy_ms_per_window"] = 1e3 * busy / updates / batch

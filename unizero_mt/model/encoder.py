@@ -11,8 +11,8 @@ arbitrary mixes of tasks) all see the same encoder, and no batch composition lea
 It also lets a CPU encode a large batch in chunks, with the same result: an update's 600-900
 frames have activations of ~100 MB per layer, which stream through memory at every op, while a
 chunk's stay in cache. The activations run in place (a GroupNorm's backward needs its input, not
-its output): measured 1.09x faster forward+backward over an update's 640 frames, 1.03x without
-gradients over 896, on one core.
+its output): 1.05-1.09x faster forward+backward over an update's 640 frames, 1.03-1.04x without
+gradients over 896, on one core (``docs/bench/inplace/encoder_inplace_ab.py``).
 """
 from __future__ import annotations
 
