@@ -9,7 +9,7 @@ from unizero_mt.model import Context, ContextWindow, WorldModel, start_search
 from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.padded_inputs import TaskDims
 from unizero_mt.run_setup import build_model, legal_actions
-from unizero_mt.search.sampled import SampledNodeEval
+from unizero_mt.search.interface import SampledNodeEval
 
 D, H, C = 32, 8, 3
 OBS, ACT = [5, 6, 8], [1, 2, 2]  # cartpole_swingup, reacher_easy, ball_in_cup_catch

@@ -10,7 +10,8 @@ import torch
 from unizero_mt.config import Config, ConfigError, SearchConfig, validate
 from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.padded_inputs import prefix_masks
-from unizero_mt.search.sampled import SampledNodeEval, run_sampled_search
+from unizero_mt.search.interface import SampledNodeEval
+from unizero_mt.search.sampled import run_sampled_search
 
 GAMMA = 0.997
 C1, C2 = 1.25, 19652.0

@@ -6,7 +6,8 @@ policy targets and root values cross from the device to the host.
 
 Continuous-action suites (DMControl, ``model.continuous``) search with the sampled search (K actions
 sampled per node, ``unizero_mt.search.sampled``); their observations are zero-padded to the suite's
-largest size and each task's envs get the first ``action_dim`` entries of the padded action.
+largest size and each task's envs get the first ``action_dim`` entries of the padded action. Either world
+model (``model.kind``) opens the search the same way (``model.sessions.open_search``).
 """
 from __future__ import annotations
 
@@ -18,16 +19,13 @@ import torch
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import ContextWindow
-from unizero_mt.model.search_inference import start_search
+from unizero_mt.model.sessions import open_search
 from unizero_mt.precision import autocast, uses_bf16
 from unizero_mt.profiling import StageTimer, TimedSession, stage
-from unizero_mt.search.interface import NodeEval
-from unizero_mt.search.mcts import SearchOutput, run_search
-from unizero_mt.search.sampled import SampledSearchOutput, run_sampled_search
+from unizero_mt.search.run import AnySearchOutput, search_roots
+from unizero_mt.search.sampled import SampledSearchOutput
 from unizero_mt.tasks.atari import EnvStep
 from unizero_mt.tasks.factory import make_envs
-
-AnySearchOutput = SearchOutput | SampledSearchOutput
 
 
 class Actor:
@@ -81,18 +79,13 @@ class Actor:
             frames = torch.from_numpy(self.obs).to(self.device, non_blocking=True)
         with autocast(self.device, self.bf16):
             with stage(t, "root_step"):
-                session, root, latents = start_search(
+                session, root, latents = open_search(
                     self.model, frames, self.task_ids, self.context.gather(self.slots),
                     self.cfg.search.num_simulations, self.groups)
             with stage(t, "search"):
                 timed = session if t is None else TimedSession(session, t)
-                out: AnySearchOutput
-                if isinstance(root, NodeEval):
-                    out = run_search(timed, root, self.legal, self.cfg.search, add_noise=self.training,
-                                     greedy=not self.training, generator=generator)
-                else:
-                    out = run_sampled_search(timed, root, self.cfg.search, add_noise=self.training,
-                                             greedy=not self.training, generator=generator)
+                out = search_roots(timed, root, self.legal, self.cfg.search, add_noise=self.training,
+                                   greedy=not self.training, generator=generator)
         return out, latents
 
     def step(self, out: AnySearchOutput, latents: torch.Tensor, actions: np.ndarray | None = None) -> list[EnvStep]:

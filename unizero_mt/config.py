@@ -21,6 +21,26 @@ class LatentNorm(str, Enum):
     none = "none"
 
 
+class ModelKind(str, Enum):
+    unizero = "unizero"  # transformer over the context with a KV cache (the paper's model)
+    muzero = "muzero"  # MuZero w/ SSL: recurrent latent dynamics from one observation (the paper's baseline)
+
+
+class Optimizer(str, Enum):
+    adamw = "adamw"  # UniZero's (learn/optimizer.py)
+    sgd = "sgd"  # MuZero w/ SSL's (momentum train.sgd_momentum)
+
+
+class LrSchedule(str, Enum):
+    constant = "constant"
+    steps = "steps"  # train.lr, then x0.1 at each of train.lr_boundaries (fractions of the run's updates)
+
+
+class Augmentation(str, Enum):
+    none = "none"
+    shift = "shift"  # random shift of frames by up to 4 pixels (EfficientZero's; frames only)
+
+
 class HeadSharing(str, Enum):
     per_task = "per_task"
     shared = "shared"
@@ -93,6 +113,7 @@ class EnvConfig:
 class ModelConfig:
     """World model (section 3.2, appendix B.2); multitask size of section 4.3."""
 
+    kind: ModelKind = ModelKind.unizero  # muzero: conf/kind/muzero.yaml's hyperparameters come with it
     latent_dim: int = 768
     nlayer: int = 12
     nhead: int = 12
@@ -106,6 +127,8 @@ class ModelConfig:
     heads: HeadSharing = HeadSharing.per_task
     support_bins: int = 101  # value/reward categorical support (-50..50 after h(x))
     support_eps: float = 0.001
+    ssl_proj_dim: int = 1024  # MuZero's SSL projection width (LightZero's Atari MuZero), training only
+    ssl_pred_dim: int = 512  # hidden width of its prediction head
 
 
 @dataclass
@@ -132,7 +155,11 @@ class TrainConfig:
     task_batch_size: int = 32
     td_steps: int = 5
     discount: float = 0.997
+    optimizer: Optimizer = Optimizer.adamw
     lr: float = 1e-4
+    lr_schedule: LrSchedule = LrSchedule.constant
+    lr_boundaries: list[float] = field(default_factory=lambda: [0.5, 0.75])  # fractions of the run's updates
+    sgd_momentum: float = 0.9
     weight_decay: float = 1e-4  # on weight matrices and conv kernels only (learn/optimizer.py)
     adam_beta1: float = 0.9  # AdamW betas as LightZero's UniZero (nanoGPT): (0.9, 0.95)
     adam_beta2: float = 0.95
@@ -151,6 +178,7 @@ class TrainConfig:
     policy_coef: float = 1.0
     value_coef: float = 0.5
     entropy_coef: float = 1e-4
+    augmentation: Augmentation = Augmentation.none  # of the training frames (MuZero's preset: shift)
     buffer_capacity: int = 100_000  # transitions per task (paper: 1M, which does not fit 8 tasks in RAM)
     warmup_env_steps: int = 2_000  # per task, collected before the first update
     collect_steps_per_iter: int = 400  # batched steps (every env of every task once) between update phases
@@ -210,8 +238,8 @@ _POSITIVE_INTS = {
     "env.num_envs", "env.frame_skip", "env.max_episode_frames", "env.num_threads", "env.dmc_action_repeat",
     "env.dmc_episode_frames",
     "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.simnorm_dim",
-    "model.head_hidden", "model.support_bins",
-    "search.num_simulations", "search.num_sampled_actions", "search.infer_context",
+    "model.head_hidden", "model.support_bins", "model.ssl_proj_dim", "model.ssl_pred_dim",
+    "search.num_simulations", "search.num_sampled_actions",
     "train.env_steps", "train.horizon", "train.task_batch_size", "train.td_steps", "train.buffer_capacity",
     "train.collect_steps_per_iter", "train.checkpoint_interval", "train.reanalyze_batch_size",
     "train.keep_checkpoints", "train.max_skipped_updates",
@@ -220,7 +248,7 @@ _POSITIVE_INTS = {
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
                     "model.simnorm_temperature", "model.support_eps"}
-_UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
+_UNIT_INTERVAL = {"train.sgd_momentum", "search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
                   "train.reanalyze_partition", "model.dropout"}
 
 
@@ -244,7 +272,7 @@ def validate(cfg: Any) -> None:
     for key in sorted(_UNIT_INTERVAL):
         if not 0 <= _get(cfg, key) <= 1:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
-    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha",
+    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.infer_context", "search.c1", "search.dirichlet_alpha",
                 "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
                 "train.reanalyze_interval", "train.reward_coef", "train.policy_coef", "train.value_coef",
                 "train.entropy_coef", "logging.progress_interval_s"):
@@ -269,6 +297,12 @@ def validate(cfg: Any) -> None:
     if (m.latent_dim // m.nhead) % 2:
         raise ConfigError("model.nhead", f"rotary positions need an even head size; model.latent_dim / model.nhead "
                           f"= {m.latent_dim // m.nhead}")
+    bounds = list(cfg.train.lr_boundaries)
+    if any(not 0 < b < 1 for b in bounds) or bounds != sorted(set(bounds)):
+        raise ConfigError("train.lr_boundaries", f"must be increasing fractions in (0, 1), got {bounds}")
+    if m.kind == ModelKind.muzero and cfg.search.infer_context != 0:
+        raise ConfigError("search.infer_context", f"MuZero searches from the current observation alone (H_infer = 0),"
+                          f" got {cfg.search.infer_context}")
     if cfg.search.infer_context > cfg.train.horizon - 1:
         raise ConfigError("search.infer_context",
                           f"{cfg.search.infer_context} context steps and the root exceed the attention window of "

@@ -2,22 +2,46 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from unizero_mt.config import Config, ConfigError, validate
+from unizero_mt.config import Config, ConfigError, ModelKind, validate
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 ConfigStore.instance().store(name="base_config", node=Config)
 
 
-def to_typed(cfg: DictConfig) -> Config:
-    """Resolve and validate; a user error exits 2 with one line naming the key."""
+def override_keys(overrides: Sequence[str]) -> set[str]:
+    """The dotted keys that command-line ``overrides`` set (``+``/``~`` stripped; group choices included)."""
+    return {o.lstrip("+~").split("=", 1)[0] for o in overrides}
+
+
+def apply_kind_preset(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
+    """``conf/model_kind/<model.kind>.yaml``'s values, where there is one, over ``cfg``'s, except for the keys the
+    command line sets (those keep their values): the hyperparameters that come with a model kind."""
+    path = Path(CONFIG_DIR) / "model_kind" / f"{ModelKind(cfg.model.kind).value}.yaml"
+    if not path.is_file():
+        return cfg
+    preset = OmegaConf.load(path)
+    given = override_keys(overrides)
+    values = dict(preset.get("all", {}))
+    if len(cfg.tasks.games) == 1:
+        values.update(preset.get("single_task", {}))
+    for key, value in values.items():
+        if not any(key == g or key.startswith(f"{g}.") for g in given):
+            OmegaConf.update(cfg, key, value, merge=False)
+    return cfg
+
+
+def to_typed(cfg: DictConfig, overrides: Sequence[str] = ()) -> Config:
+    """Apply the model kind's preset (``apply_kind_preset``), resolve and validate; a user error exits 2 with one
+    line naming the key."""
     try:
-        typed: Config = OmegaConf.to_object(cfg)  # type: ignore[assignment]
+        typed: Config = OmegaConf.to_object(apply_kind_preset(cfg, overrides))  # type: ignore[assignment]
         validate(typed)
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
@@ -31,7 +55,7 @@ def compose(overrides: list[str]) -> Config:
     from hydra import initialize_config_dir
 
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        return to_typed(hydra_compose(config_name="config", overrides=list(overrides)))
+        return to_typed(hydra_compose(config_name="config", overrides=list(overrides)), overrides)
 
 
 def user_error_line(err: Exception) -> str:

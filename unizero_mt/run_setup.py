@@ -12,10 +12,16 @@ import torch
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from unizero_mt.config import Config, ConfigError, TargetUpdate
+from typing import Callable
+
 import numpy as np
 
+from unizero_mt.config import Config, ConfigError, ModelKind, TargetUpdate
 from unizero_mt.data.replay import TaskReplay, replay_nbytes
+from unizero_mt.learn.learner import Learner
+from unizero_mt.learn.muzero_learner import MuZeroLearner
+from unizero_mt.model.muzero import MuZeroModel
+from unizero_mt.model.task_model import TaskModel
 from unizero_mt.model.packed_linear import packed_copy_bytes
 from unizero_mt.model.padded_inputs import TaskDims, prefix_masks
 from unizero_mt.model.world_model import WorldModel
@@ -58,14 +64,26 @@ def legal_actions(cfg: Config, device: torch.device) -> torch.Tensor:
     return prefix_masks(counts).to(device)
 
 
-def build_model(cfg: Config, legal: torch.Tensor) -> WorldModel:
-    """The world model for the suite: discrete actions on frames, or (DMControl) continuous actions on vectors."""
-    model = WorldModel(cfg.model, num_tasks=legal.shape[0], num_actions=legal.shape[1], horizon=cfg.train.horizon,
-                       dims=task_dims(cfg))
+def build_model(cfg: Config, legal: torch.Tensor) -> TaskModel:
+    """The world model of ``model.kind`` for the suite: discrete actions on frames, or (DMControl) continuous
+    actions on vectors."""
+    model: TaskModel
+    if ModelKind(cfg.model.kind) is ModelKind.muzero:
+        model = MuZeroModel(cfg.model, num_tasks=legal.shape[0], num_actions=legal.shape[1], dims=task_dims(cfg))
+    else:
+        model = WorldModel(cfg.model, num_tasks=legal.shape[0], num_actions=legal.shape[1],
+                           horizon=cfg.train.horizon, dims=task_dims(cfg))
     return model.to(legal.device)
 
 
-def new_replay(cfg: Config, model: WorldModel, legal: torch.Tensor, task_id: int) -> TaskReplay:
+def build_learner(model: TaskModel, cfg: Config, legal: torch.Tensor, own_tasks: list[int] | None = None,
+                  grad_sync: Callable[[], None] | None = None) -> Learner:
+    """The learner of the model's kind (``Learner``'s arguments)."""
+    kind = MuZeroLearner if isinstance(model, MuZeroModel) else Learner
+    return kind(model, cfg, legal, own_tasks=own_tasks, grad_sync=grad_sync)  # type: ignore[arg-type]
+
+
+def new_replay(cfg: Config, model: TaskModel, legal: torch.Tensor, task_id: int) -> TaskReplay:
     """The replay of one task: frames and the action set's policy, or for a continuous suite padded observation
     vectors, the continuous action column with the task's mask and K = search.num_sampled_actions root samples."""
     if not model.continuous:
@@ -130,7 +148,7 @@ class MemoryPlan:
                 f"{free / GiB:.2f} GiB is free (train.keep_checkpoints)")
 
 
-def memory_plan(cfg: Config, model: WorldModel, num_actions: int, tasks: int, device: torch.device) -> MemoryPlan:
+def memory_plan(cfg: Config, model: TaskModel, num_actions: int, tasks: int, device: torch.device) -> MemoryPlan:
     if model.continuous:
         per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, cfg.search.num_sampled_actions,
                                  model.obs_shape, np.float32, num_actions)
@@ -161,7 +179,7 @@ def code_version() -> str:
 @dataclass
 class LoadedRun:
     cfg: Config
-    model: WorldModel
+    model: TaskModel
     legal: torch.Tensor  # [T, A]
     env_steps: int
 

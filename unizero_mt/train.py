@@ -31,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from unizero_mt.checkpoint import Checkpoint, TrainState, read_checkpoint
 from unizero_mt.collect import Actor, collect_step
-from unizero_mt.config import RESUMABLE_KEYS, Config, ConfigError
+from unizero_mt.config import RESUMABLE_KEYS, Config, ConfigError, ModelKind
 from unizero_mt.data.replay import sample_balanced
 from unizero_mt.distributed import (
     Dist,
@@ -45,9 +45,8 @@ from unizero_mt.distributed import (
 )
 from unizero_mt.evaluate import evaluate
 from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
-from unizero_mt.learn.learner import Learner, updates_due
+from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
-from unizero_mt.model.world_model import WorldModel
 from unizero_mt.precision import precision_choice
 from unizero_mt.run_folder import (
     EVAL_COLUMNS,
@@ -62,7 +61,7 @@ from unizero_mt.run_folder import (
     read_rows,
     write_text_atomic,
 )
-from unizero_mt.run_setup import build_model, code_version, legal_actions, memory_plan, new_replay, resolve_device
+from unizero_mt.run_setup import build_learner, build_model, code_version, legal_actions, memory_plan, new_replay, resolve_device
 
 
 class TrainingDiverged(RuntimeError):
@@ -141,6 +140,7 @@ class Trainer:
             log.truncate_after(resumed_at)  # rows after the resume point are logged again
         self.record = RunRecord(folder, {
             "code_version": code_version(), "params": self.params, "nlayer": cfg.model.nlayer,
+            "model_kind": ModelKind(cfg.model.kind).value,
             "seed": cfg.train.seed, "suite": cfg.tasks.name, "games": self.all_games})
         self.record.update(env_steps={g: resumed_at for g in self.all_games})
 
@@ -148,7 +148,7 @@ class Trainer:
         """Learner, replays, RNG streams and actors; continue from the checkpoint when resuming."""
         cfg, tc, ctx = self.cfg, self.cfg.train, self.ctx
         sync = GradientSum(self.model, ctx) if ctx.enabled else None
-        learner = Learner(self.model, cfg, self.legal, own_tasks=self.own, grad_sync=sync)
+        learner = build_learner(self.model, cfg, self.legal, own_tasks=self.own, grad_sync=sync)
         replays = [new_replay(cfg, self.model, self.legal, k) for k in self.own]
         self.state = TrainState(self.model, learner, replays, [self.all_games[k] for k in self.own],
                                 np.random.default_rng(self.seed),
@@ -333,7 +333,7 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
 
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    typed = to_typed(cfg)
+    typed = to_typed(cfg, HydraConfig.get().overrides.task)
     try:
         train(typed, Path(HydraConfig.get().runtime.output_dir))
     except ConfigError as err:

@@ -13,7 +13,7 @@ import torch
 from unizero_mt.config import Config, TargetUpdate
 from unizero_mt.data.replay import TaskReplay, Windows
 from unizero_mt.learn.losses import LatentLossSpec, LossCoefficients, LossInputs, SampledLossInputs, unizero_loss
-from unizero_mt.learn.optimizer import make_optimizer
+from unizero_mt.learn.optimizer import LrSchedule, make_optimizer, set_lr
 from unizero_mt.learn.reanalyze import reanalyze_buffer
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
 from unizero_mt.model.heads import TaskGroups
@@ -86,6 +86,7 @@ class Learner:
         self.target = model if self.target_mode is TargetUpdate.none else copy.deepcopy(model)
         self.target.requires_grad_(self.target_mode is TargetUpdate.none)
         self.optimizer = make_optimizer(model, cfg.train)
+        self.lr_at = LrSchedule.from_config(cfg.train)
         self.coef = LossCoefficients.from_config(cfg.train)
         self.latent_spec = LatentLossSpec.from_config(cfg)
         self.updates = 0  # optimizer steps taken
@@ -114,14 +115,9 @@ class Learner:
                                                   n, self.train_cfg.discount, h)
         return target_latents.float(), values, value_mask
 
-    def update(self, windows: Windows) -> UpdateResult:
-        """One step on a balanced batch. A non-finite loss or gradient skips the optimizer step."""
-        h = self.train_cfg.horizon
-        t = self.timer
-        with stage(t, "to_device"):
-            w = to_device(windows, self.device)
-            # Head packing sized from the host's task ids: no device read.
-            groups = self.model.task_groups(w.task_ids, int(np.bincount(windows.task_ids).max()))
+    def _terms(self, w: DeviceWindows, groups: TaskGroups) -> dict[str, torch.Tensor]:
+        """The targets and the forward pass of eq. 3: the per-task loss terms, each [T], ``total`` among them."""
+        h, t = self.train_cfg.horizon, self.timer
         with stage(t, "targets"):
             target_latents, values, value_mask = self._targets(w, groups)
         with stage(t, "forward_backward"):
@@ -140,7 +136,17 @@ class Learner:
                 legal=self.legal[w.task_ids], task_ids=w.task_ids)
             inputs = (SampledLossInputs(**common, policy=out.policy, root_actions=w.root_actions[:, :h])
                       if isinstance(out, ContinuousWorldModelOutput) else LossInputs(**common))
-            _, terms = unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks)
+            return unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks)[1]
+
+    def update(self, windows: Windows) -> UpdateResult:
+        """One step on a balanced batch. A non-finite loss or gradient skips the optimizer step."""
+        t = self.timer
+        with stage(t, "to_device"):
+            w = to_device(windows, self.device)
+            # Head packing sized from the host's task ids: no device read.
+            groups = self.model.task_groups(w.task_ids, int(np.bincount(windows.task_ids).max()))
+        terms = self._terms(w, groups)
+        with stage(t, "forward_backward"):
             loss = terms["total"][self.own_tasks].sum() / self.num_tasks
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -159,6 +165,7 @@ class Learner:
                 self.skipped += 1
                 self.skipped_in_a_row += 1
                 return UpdateResult(True, loss_value, math.nan, logged)
+            set_lr(self.optimizer, self.lr_at(self.updates))
             self.optimizer.step()
         self.updates += 1
         self.skipped_in_a_row = 0

@@ -121,15 +121,17 @@ def sampled_policy_loss(policy: Gaussian, root_actions: torch.Tensor, target: to
     return policy.cross_entropy(root_actions, target)
 
 
-def unizero_loss(x: LossInputs, coef: LossCoefficients, latent_spec: LatentLossSpec,
-                 num_tasks: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def unizero_loss(x: LossInputs, coef: LossCoefficients, latent_spec: LatentLossSpec, num_tasks: int,
+                 latent_steps: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Total loss (mean over tasks of each task's eq. 3) and the per-task terms, each [T].
 
     The latent term is ``latent_loss``; the policy entropy is taken over the task's legal actions
     and enters with a negative sign (it is maximized). Continuous actions (``SampledLossInputs``): the policy
     term is ``sampled_policy_loss`` and the entropy the Gaussian's over the task's action dims.
+    ``latent_steps`` [B, H]: a latent term per step computed by the caller (MuZero's SSL loss), in place of
+    ``latent_loss`` of ``next_latents`` and ``target_latents``.
     """
-    latent = latent_loss(x.next_latents, x.target_latents, latent_spec)
+    latent = latent_loss(x.next_latents, x.target_latents, latent_spec) if latent_steps is None else latent_steps
     reward = _soft_ce(x.reward_logits, x.reward_target)
     if isinstance(x, SampledLossInputs):
         policy = sampled_policy_loss(x.policy, x.root_actions.float(), x.policy_target.float())

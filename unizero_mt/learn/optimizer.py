@@ -1,5 +1,15 @@
-"""AdamW as LightZero's UniZero configures it (nanoGPT-style): betas (0.9, 0.95), weight decay on
-weight matrices and conv kernels only.
+"""The optimizers and the learning-rate schedule.
+
+UniZero (``train.optimizer=adamw``): AdamW as LightZero's UniZero configures it (nanoGPT-style): betas
+(0.9, 0.95), weight decay on weight matrices and conv kernels only. MuZero w/ SSL (``sgd``): SGD with
+momentum ``train.sgd_momentum`` (0.9, LightZero's), the same decay split.
+
+``train.lr_schedule=steps`` is the paper's 0.2 -> 0.02 -> 0.002 for MuZero (EfficientZero's steps):
+``train.lr``, times 0.1 from each boundary on, the boundaries ``train.lr_boundaries`` being fractions
+of the run's updates (replay_ratio x env_steps): [0.5, 0.75] is LightZero's piecewise schedule (x0.1
+at half, x0.01 at three quarters of its ``threshold_training_steps_for_final_lr``), here taken over
+the run's own length so that every budget sees all three rates. The rate is a function of the update
+count alone, so a resumed run continues on the same schedule.
 
 A parameter is decayed when it has two or more dims and is neither a bias nor an embedding table:
 linear and conv weights, and the per-task heads' stacked ``[T, in, out]`` weights. Biases (the
@@ -8,10 +18,14 @@ by module type: they are 2-D) are not.
 """
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
-from unizero_mt.config import TrainConfig
+from unizero_mt.config import LrSchedule as ScheduleKind
+from unizero_mt.config import Optimizer, TrainConfig
 
 
 def decay_split(model: nn.Module) -> tuple[list[str], list[str]]:
@@ -25,10 +39,36 @@ def decay_split(model: nn.Module) -> tuple[list[str], list[str]]:
     return decay, no_decay
 
 
-def make_optimizer(model: nn.Module, tc: TrainConfig) -> torch.optim.AdamW:
-    """AdamW with two parameter groups: ``train.weight_decay`` on ``decay_split``'s first list, 0 on the other."""
+def make_optimizer(model: nn.Module, tc: TrainConfig) -> torch.optim.Optimizer:
+    """AdamW or SGD with two parameter groups: ``train.weight_decay`` on ``decay_split``'s first list, 0 on the
+    other."""
     params = dict(model.named_parameters())
     decay, no_decay = decay_split(model)
     groups = [{"params": [params[n] for n in decay], "weight_decay": tc.weight_decay},
               {"params": [params[n] for n in no_decay], "weight_decay": 0.0}]
+    if Optimizer(tc.optimizer) is Optimizer.sgd:
+        return torch.optim.SGD(groups, lr=tc.lr, momentum=tc.sgd_momentum)
     return torch.optim.AdamW(groups, lr=tc.lr, betas=(tc.adam_beta1, tc.adam_beta2))
+
+
+@dataclass
+class LrSchedule:
+    """The learning rate of update ``k`` (0-based): ``lr`` x 0.1 ** (boundaries at or before k)."""
+
+    lr: float
+    boundaries: list[int]  # update counts
+
+    @staticmethod
+    def from_config(tc: TrainConfig) -> LrSchedule:
+        if ScheduleKind(tc.lr_schedule) is ScheduleKind.constant:
+            return LrSchedule(tc.lr, [])
+        total = math.floor(tc.replay_ratio * tc.env_steps)
+        return LrSchedule(tc.lr, [math.floor(f * total) for f in tc.lr_boundaries])
+
+    def __call__(self, update: int) -> float:
+        return self.lr * 0.1 ** sum(update >= b for b in self.boundaries)
+
+
+def set_lr(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = lr

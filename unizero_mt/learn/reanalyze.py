@@ -20,23 +20,18 @@ import torch
 from unizero_mt.config import Config
 from unizero_mt.data.replay import Rows, TaskReplay
 from unizero_mt.model.context import Context
-from unizero_mt.model.search_inference import start_search
-from unizero_mt.search.interface import NodeEval
-from unizero_mt.search.mcts import run_search
-from unizero_mt.search.sampled import run_sampled_search
+from unizero_mt.model.sessions import open_search
+from unizero_mt.search.run import search_roots
+from unizero_mt.search.sampled import SampledSearchOutput
 
 
 def _search(model: torch.nn.Module, frames: torch.Tensor, task_ids: torch.Tensor, context: Context,
             legal: torch.Tensor, cfg: Config, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor | None]:
     """One batched search from roots ``frames`` [R, 3, 64, 64] (or vectors [R, O]) with their contexts, with root
     noise: the policy targets [R, A] (continuous: [R, K]) and, for a continuous model, the root samples [R, K, A]."""
-    session, root, _ = start_search(model, frames, task_ids, context, cfg.search.num_simulations)
-    if isinstance(root, NodeEval):
-        out = run_search(session, root, legal[task_ids], cfg.search, add_noise=True, greedy=False, generator=generator)
-        return out.policy, None
-    sampled = run_sampled_search(session, root, cfg.search, add_noise=True, greedy=False,  # type: ignore[arg-type]
-                                 generator=generator)
-    return sampled.policy, sampled.root_actions
+    session, root, _ = open_search(model, frames, task_ids, context, cfg.search.num_simulations)
+    out = search_roots(session, root, legal[task_ids], cfg.search, add_noise=True, greedy=False, generator=generator)
+    return out.policy, (out.root_actions if isinstance(out, SampledSearchOutput) else None)
 
 
 def contexts(latents: torch.Tensor, actions: torch.Tensor, episode: torch.Tensor, lead: int) -> Context:

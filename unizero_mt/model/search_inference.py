@@ -42,8 +42,7 @@ from unizero_mt.model.heads import TaskGroups
 from unizero_mt.model.transformer import in_window
 from unizero_mt.model.world_model import Policy, WorldModel
 from unizero_mt.search import interface
-from unizero_mt.search.interface import NodeEval, tree_size
-from unizero_mt.search.sampled import SampledNodeEval
+from unizero_mt.search.interface import NodeEval, SampledNodeEval, tree_size
 
 _FAR = -(2 ** 40)  # position of a key that is never attended (padding, or no node at that depth yet)
 

@@ -1,6 +1,7 @@
 """The multitask UniZero world model (paper section 3.2, appendix B.2).
 
-Shared encoder and transformer backbone; per-task decision and dynamics heads. A time step is
+Shared encoder and transformer backbone; per-task decision and dynamics heads. The encoder, the action
+input and the decision head come from ``TaskModel``, which MuZero's model shares. A time step is
 two tokens, the latent state z_t and the action a_t, at rotary positions 2t and 2t + 1:
 
     z_0, a_0, z_1, a_1, ..., z_{L-1}, a_{L-1}    (causal; a token sees its own and the H - 1 previous steps)
@@ -28,17 +29,14 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from unizero_mt.config import HeadSharing, ModelConfig
-from unizero_mt.model.encoder import FRAME_SHAPE, Encoder
-from unizero_mt.model.gaussian_policy import Gaussian, GaussianDecisionHead
-from unizero_mt.model.heads import DecisionHead, DynamicsHead, TaskGroups
-from unizero_mt.model.latent_norm import LatentNormLayer
-from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims, VectorEncoder
-from unizero_mt.model.support import Support
+from unizero_mt.config import ModelConfig
+from unizero_mt.model.gaussian_policy import Gaussian
+from unizero_mt.model.heads import DynamicsHead, TaskGroups
+from unizero_mt.model.padded_inputs import TaskDims
+from unizero_mt.model.task_model import Policy, TaskModel, latent_norm
 from unizero_mt.model.transformer import Transformer
 
-
-Policy = Tensor | Gaussian  # logits [.., A] (discrete) or a tanh-Gaussian over the padded action [.., A]
+__all__ = ["ContinuousWorldModelOutput", "Policy", "WorldModel", "WorldModelOutput"]
 
 
 @dataclass
@@ -57,90 +55,17 @@ class ContinuousWorldModelOutput(WorldModelOutput):
     policy: Gaussian  # [B, L, A] the tanh-Gaussian policy at state tokens
 
 
-class WorldModel(nn.Module):
+class WorldModel(TaskModel):
     def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, horizon: int,
                  dims: TaskDims | None = None):
         """``dims``: the observation and action sizes of continuous-action vector tasks (then ``num_actions``
         must be ``dims.action_size``); None for discrete actions on frames."""
-        super().__init__()
-        if dims is not None and (dims.num_tasks != num_tasks or dims.action_size != num_actions):
-            raise ValueError(f"TaskDims of {dims.num_tasks} tasks x {dims.action_size} action dims for a model of "
-                             f"{num_tasks} tasks x {num_actions} actions")
-        self.cfg = cfg
-        self.num_tasks = num_tasks
-        self.num_actions = num_actions  # discrete: actions; continuous: the padded action size A
+        super().__init__(cfg, num_tasks, num_actions, dims)
         self.horizon = horizon
-        self.latent_dim = cfg.latent_dim
-        self.continuous = dims is not None
-        self.obs_shape: tuple[int, ...] = FRAME_SHAPE if dims is None else (dims.obs_size,)
-        self.num_head_sets = num_tasks if HeadSharing(cfg.heads) is HeadSharing.per_task else 1
-        self.support = Support(cfg.support_bins, cfg.support_eps)
         d = cfg.latent_dim
-
-        def latent_norm() -> LatentNormLayer:
-            return LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
-
-        self.encoder: nn.Module
-        self.action_embedding: nn.Module
-        self.decision_head: nn.Module
-        if dims is None:
-            self.encoder = Encoder(cfg)
-            self.action_embedding = nn.Embedding(num_actions, d)
-            nn.init.normal_(self.action_embedding.weight, mean=0.0, std=0.02)
-            self.decision_head = DecisionHead(self.num_head_sets, d, cfg.head_hidden, num_actions, cfg.support_bins)
-        else:
-            self.encoder = VectorEncoder(dims, cfg.head_hidden, d, latent_norm())
-            self.action_embedding = ActionEmbedding(dims, d)
-            self.decision_head = GaussianDecisionHead(self.num_head_sets, d, cfg.head_hidden, dims.action_mask,
-                                                      cfg.support_bins)
         # Attention window: the H steps of a training sequence, so no token ever sees more.
         self.transformer = Transformer(d, cfg.nlayer, cfg.nhead, cfg.dropout, window_steps=horizon)
-        self.dynamics_head = DynamicsHead(self.num_head_sets, d, cfg.head_hidden, cfg.support_bins, latent_norm())
-
-    def task_groups(self, task_ids: Tensor, capacity: int | None = None) -> TaskGroups:
-        """The head packing for task ids [B]; with shared heads every task uses set 0.
-
-        ``capacity``: the largest number of rows of one task, if known on the host (no device read).
-        """
-        head_ids = task_ids if self.num_head_sets > 1 else torch.zeros_like(task_ids)
-        return TaskGroups(head_ids, self.num_head_sets, capacity)
-
-    def input_groups(self, task_ids: Tensor, groups: TaskGroups | None) -> TaskGroups:
-        """The per-task packing of rows [B] for the input adapters of a continuous model: ``groups`` itself when the
-        heads are per task (and for a discrete model, which has no per-task inputs); else built here (a device read)."""
-        if groups is not None and (groups.num_sets == self.num_tasks or not self.continuous):
-            return groups
-        return TaskGroups(task_ids, self.num_tasks) if self.continuous else self.task_groups(task_ids)
-
-    def encode(self, obs: Tensor, task_ids: Tensor | None = None, groups: TaskGroups | None = None) -> Tensor:
-        """Observations -> normalized latents (float32), any leading dims after the batch dim.
-
-        Discrete suites: uint8 frames [N, *S, 3, 64, 64] -> [N, *S, D]. Continuous suites: padded float vectors
-        [B, *S, O] with ``task_ids`` [B] (and optionally their ``task_groups``) -> [B, *S, D].
-        """
-        if self.continuous:
-            if task_ids is None:
-                raise ValueError("a continuous-action model encodes observation vectors per task: pass task_ids")
-            return self.encoder(obs.float(), task_ids, self.input_groups(task_ids, groups)).float()
-        lead = obs.shape[:-3]
-        return self.encoder(obs.reshape(-1, *obs.shape[-3:])).float().view(*lead, -1)
-
-    def embed_actions(self, actions: Tensor, task_ids: Tensor | None = None,
-                      groups: TaskGroups | None = None) -> Tensor:
-        """Action tokens [B, *S, D]: discrete actions long [B, *S], or padded continuous actions [B, *S, A]
-        with ``task_ids`` [B]."""
-        if self.continuous:
-            if task_ids is None:
-                raise ValueError("a continuous-action model embeds actions per task: pass task_ids")
-            return self.action_embedding(actions.float(), task_ids, self.input_groups(task_ids, groups))
-        return self.action_embedding(actions)
-
-    def decide(self, h: Tensor, task_ids: Tensor, groups: TaskGroups) -> tuple[Policy, Tensor]:
-        """Decision head at state-token outputs h [B, *S, D]: policy (logits [B, *S, A] or a Gaussian) and
-        value logits [B, *S, bins]."""
-        if self.continuous:
-            return self.decision_head(h, task_ids, groups)
-        return self.decision_head(h, groups)
+        self.dynamics_head = DynamicsHead(self.num_head_sets, d, cfg.head_hidden, cfg.support_bins, latent_norm(cfg))
 
     def _interleave(self, latents: Tensor, actions: Tensor, task_ids: Tensor | None = None,
                     groups: TaskGroups | None = None) -> Tensor:

@@ -5,6 +5,10 @@ by (root, node id), and the search only passes node ids and actions. Node 0 of e
 the root; node ``k`` (1 <= k <= num_simulations) is created by the k-th simulation, so a search
 of ``num_simulations`` needs ``tree_size(num_simulations)`` nodes: the model's store is built with
 that size and ``run_search`` reads it back from the session.
+
+The search imports nothing from the models: a discrete node evaluation carries prior logits
+(``NodeEval``), a continuous one a ``Proposal`` the sampled search draws actions from
+(``SampledNodeEval``); any world model whose sessions return these can be searched.
 """
 from __future__ import annotations
 
@@ -46,13 +50,33 @@ class NodeEval:
             f"prior_logits {tuple(self.prior_logits.shape)}")
 
 
+class Proposal(Protocol):
+    """A batch of distributions over padded action vectors [R, A] that the sampled search draws from."""
+
+    mean: torch.Tensor  # [R, A], its shape gives R and A
+
+    def sample(self, num_samples: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """[R, K, A] actions."""
+        ...
+
+
+@dataclass
+class SampledNodeEval:
+    """The model's evaluation of a batch of fresh nodes (one per root), continuous actions."""
+
+    reward: torch.Tensor  # [R] float, predicted reward on the edge into the node (0 for roots)
+    policy: Proposal  # [R, A] proposal over the padded action vector
+    value: torch.Tensor  # [R] float
+
+
 class SearchSession(Protocol):
     """A model-side tree store for one batched search."""
 
     num_nodes: int  # nodes the store holds per root: tree_size(num_simulations) of the search it serves
 
-    def expand(self, parent: torch.Tensor, action: torch.Tensor, node: torch.Tensor) -> NodeEval:
-        """Evaluate child ``node`` [R] reached from ``parent`` [R] by ``action`` [R] (all long, on device).
+    def expand(self, parent: torch.Tensor, action: torch.Tensor, node: torch.Tensor) -> NodeEval | SampledNodeEval:
+        """Evaluate child ``node`` [R] reached from ``parent`` [R] by ``action`` ([R] long, or [R, A] float for a
+        continuous model; all on device): a ``NodeEval``, or a ``SampledNodeEval`` for a continuous model.
 
         Stores the child's state (latent, KV) under ``node`` so later expansions can descend from it.
         """

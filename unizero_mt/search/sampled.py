@@ -1,7 +1,7 @@
 """Sampled MCTS for continuous actions (UniZero appendix "Extension to Continuous Action Spaces", Sampled MuZero).
 
 Every expanded node samples K = ``search.num_sampled_actions`` (20) actions from the policy's
-proposal beta = pi (the tanh-Gaussian of ``unizero_mt.model.gaussian_policy``); its K child slots
+proposal beta = pi (the model's ``interface.Proposal``, a tanh-Gaussian); its K child slots
 are those actions. The batched tree of ``unizero_mt.search.tree`` is used unchanged: its
 ``actions`` table maps (node, slot) to a row of ``SampledTable.actions``, the per-node tensor of
 sampled action vectors kept on the search's device, and the session is handed that vector.
@@ -31,20 +31,10 @@ import torch
 from torch import Tensor
 
 from unizero_mt.config import SearchConfig
-from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.search import interface
-from unizero_mt.search.interface import tree_size
+from unizero_mt.search.interface import SampledNodeEval, tree_size
 from unizero_mt.search.mcts import choose_action, dirichlet_noise, root_summary, simulate
 from unizero_mt.search.tree import Selection, Tree, init_tree
-
-
-@dataclass
-class SampledNodeEval:
-    """The model's evaluation of a batch of fresh nodes (one per root), continuous actions."""
-
-    reward: Tensor  # [R] float, predicted reward on the edge into the node (0 for roots)
-    policy: Gaussian  # [R, A] proposal over the padded action vector
-    value: Tensor  # [R] float
 
 
 class SampledSearchSession(Protocol):
