@@ -8,6 +8,7 @@ timed first with no stage timer, the split in a second pass (``split_pass_slowdo
 also gets its FLOPs (targets, forward and backward), forward weight bytes, achieved GFLOP/s and
 efficiency against the matmul peak measured in the same run, and the share of its time in
 matmul, convolution and attention kernels with their own efficiency (one profiled update).
+Either world model: ``-- model.kind=muzero`` times MuZero's update (its preset applies).
 """
 from __future__ import annotations
 
@@ -18,11 +19,10 @@ from unizero_mt.bench.common import (bench_main, call_cost, efficiency, kernel_s
                                      reset_peak_memory, seconds_for, wall_and_busy_seconds)
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
-from unizero_mt.learn.learner import Learner
 from unizero_mt.model.encoder import FRAME_SHAPE
 from unizero_mt.precision import precision_choice
 from unizero_mt.profiling import StageTimer, stage
-from unizero_mt.run_setup import build_model, legal_actions
+from unizero_mt.run_setup import build_learner, build_model, legal_actions
 
 REFERENCE = ["tasks=atari2", "model=single", "train.task_batch_size=32"]
 
@@ -43,12 +43,12 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     """Updates/s on a balanced minibatch and the per-stage seconds of one update."""
     legal = legal_actions(cfg, device)
     model = build_model(cfg, legal)
-    learner = Learner(model, cfg, legal)
+    learner = build_learner(model, cfg, legal)
     window = cfg.train.horizon + cfg.train.td_steps
     replays = filled_replays(len(cfg.tasks.games), legal.shape[1], 200, cfg.train.seed)
     rng = np.random.default_rng(0)
     batch = cfg.train.task_batch_size * len(replays)
-    print(f"train: {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
+    print(f"train: {cfg.model.kind.value} {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
           f"nlayer={cfg.model.nlayer}, D={cfg.model.latent_dim}, channels={cfg.model.encoder_channels}",
           flush=True)
     print(f"precision {precision_choice(device, cfg.train.precision)[1]}", flush=True)
