@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("paths", nargs="+", help="run folders or sweep folders")
     parser.add_argument("--out", required=True, help="folder for the figures and CSVs")
     parser.add_argument("--group", default="nlayer",
-                        help="column that makes one line per value (nlayer, run, seed, suite)")
+                        help="column that makes one line per value (nlayer, model_kind, run, seed, suite)")
     parser.add_argument("--score", help="score column (default: normalized_score, max_normalized "
                                          "(return / 1000) for DMControl, else return)")
     parser.add_argument("--num-points", type=int, default=100)

@@ -37,10 +37,10 @@ from unizero_mt.tasks.registry import GAMES, human_normalized_score, max_normali
 __all__ = ["CONFIG_FILE", "EVAL_COLUMNS", "EVAL_FILE", "MANIFEST_FILE", "RUN_COLUMNS", "RUN_FILE", "TRAIN_COLUMNS",
            "TRAIN_FILE", "RunLoadError", "Runs", "dotted", "find_run_dirs", "load_eval", "load_run_info",
            "load_runs", "load_runs_or_exit", "load_train", "read_config"]
-RUN_COLUMNS = ["run", "nlayer", "params", "seed", "suite"]
+RUN_COLUMNS = ["run", "model_kind", "nlayer", "params", "seed", "suite"]
 
 # run.json field -> dotted config.yaml key used when run.json lacks it
-_CONFIG_FALLBACK = {"nlayer": "model.nlayer", "seed": "train.seed",
+_CONFIG_FALLBACK = {"nlayer": "model.nlayer", "seed": "train.seed", "model_kind": "model.kind",
                     "suite": "tasks.name", "games": "tasks.games"}
 
 
@@ -76,6 +76,7 @@ def load_run_info(run_dir: str | Path) -> dict[str, Any]:
                            f"({e})") from None
     return {
         "run": str(info.get("name") or run_dir.name),
+        "model_kind": str(info.get("model_kind") or "unizero"),  # runs from before model.kind were UniZero
         **numbers,
         "suite": str(info.get("suite") or ""),
         "games": list(info.get("games") or []),

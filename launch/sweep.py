@@ -25,8 +25,9 @@ from launch.manifest import RUNS_DIR, JobEntry, LaunchError, Manifest
 
 SWEEP_KEYS = {"model.nlayer": "--nlayers", "train.seed": "--seeds", "tasks": "--suite"}
 SINGLE_TASK_BATCH = 64  # appendix B.4: single-task batch size (multitask: train.task_batch_size=32 per task)
-# The paper's single-task setting besides the minimal action set (each game's own conf/tasks file):
-SINGLE_TASK_OVERRIDES = ["model=single", f"train.task_batch_size={SINGLE_TASK_BATCH}"]
+# The paper's single-task setting besides the minimal action set (each game's own conf/tasks file). model=single
+# sets UniZero's SINGLE_TASK_BATCH; with model.kind=muzero the kind's preset gives MuZero's own (256).
+SINGLE_TASK_OVERRIDES = ["model=single"]
 MULTITASK, SINGLE_TASK = "multitask", "single-task"
 
 

@@ -24,11 +24,12 @@ from torch.nn.modules.module import register_module_forward_hook
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count
 
-from unizero_mt.model import Context, WorldModel
+from unizero_mt.model import Context
 from unizero_mt.model.encoder import FRAME_SHAPE
 from unizero_mt.model.heads import TaskLinear
 from unizero_mt.model.packed_linear import MKL_PACKED
-from unizero_mt.model.search_inference import start_search
+from unizero_mt.model.sessions import open_search
+from unizero_mt.model.task_model import TaskModel
 from unizero_mt.precision import autocast, cpu_info
 from unizero_mt.profiling import busy_time, sync
 from unizero_mt.run_folder import write_json_atomic
@@ -163,7 +164,7 @@ def call_cost(fn: Callable[[], object]) -> CallCost:
     return CallCost(float(flops.get_total_flops()), float(reads.bytes))
 
 
-def recurrent_step_cost(model: WorldModel, task_ids: torch.Tensor, context_steps: int, num_simulations: int,
+def recurrent_step_cost(model: TaskModel, task_ids: torch.Tensor, context_steps: int, num_simulations: int,
                         bf16: bool) -> tuple[CallCost, float]:
     """The work of one ``session.expand`` of a root's first child, for roots of ``task_ids`` [R]
     under full contexts, and its ``kernel_seconds``. Deeper nodes attend over more keys, up to the
@@ -180,7 +181,7 @@ def recurrent_step_cost(model: WorldModel, task_ids: torch.Tensor, context_steps
     context = Context(torch.rand_like(empty.latents), empty.actions, torch.full((roots,), context_steps, device=device))
     child = torch.ones(roots, dtype=torch.long, device=device)
     with torch.no_grad(), autocast(device, bf16):
-        session, _, _ = start_search(model, frames, task_ids, context, num_simulations)
+        session, _, _ = open_search(model, frames, task_ids, context, num_simulations)
 
         def expand() -> None:
             session.expand(child - 1, action, child)

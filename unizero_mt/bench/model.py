@@ -12,6 +12,11 @@ convolution and attention kernels (``bench.common.kernel_seconds``) with those k
 efficiency. Times are busy time (``profiling.busy_time``: CPU time on a CPU, wall time on a GPU).
 On a CPU in fp32 the recurrent step is also timed without the transformer's packed weights
 (``model/packed_linear.py``), alternating with the packed runs.
+
+``--kind unizero muzero`` times both world models at the same width in one run. MuZero's training
+step is its unroll of H steps from the first frame (forward + backward, with the SSL projection
+and the no-gradient encoding of the H next frames it is compared with); its recurrent step is g then
+f on the roots' latents, with no context (its keys carry the prefix ``muzero_``).
 """
 from __future__ import annotations
 
@@ -28,9 +33,12 @@ from unizero_mt.bench.common import (OpCounter, add_common_args, call_cost, effi
                                      wall_and_busy_seconds)
 from unizero_mt.bench.search import random_tree
 from unizero_mt.config import ModelConfig
+from unizero_mt.learn.muzero_learner import ssl_loss
 from unizero_mt.model import Context, WorldModel
+from unizero_mt.model.muzero import MuZeroModel
 from unizero_mt.model.packed_linear import MKL_PACKED, use_packed_weights
-from unizero_mt.model.search_inference import start_search
+from unizero_mt.model.sessions import open_search
+from unizero_mt.model.task_model import TaskModel
 from unizero_mt.precision import autocast, precision_choice
 from unizero_mt.profiling import busy_time
 
@@ -44,21 +52,40 @@ def _timed(fn: Callable[[], Any], device: torch.device, warmup: int, iters: int)
     return wall_and_busy_seconds(fn, iters, device)[1] / iters
 
 
-def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any,
+def build(kind: str, cfg: ModelConfig, tasks: int, horizon: int) -> TaskModel:
+    if kind == "muzero":
+        return MuZeroModel(cfg, tasks, NUM_ACTIONS)
+    return WorldModel(cfg, tasks, NUM_ACTIONS, horizon)
+
+
+def training_loss(model: TaskModel, frames: torch.Tensor, actions: torch.Tensor, tasks: torch.Tensor) -> torch.Tensor:
+    """A loss over everything a training forward computes (its value does not matter, its cost does)."""
+    if isinstance(model, MuZeroModel):
+        groups = model.task_groups(tasks)
+        with torch.no_grad():
+            target = model.ssl(model.encode(frames[:, 1:]), with_grad=False)
+        out = model.unroll(model.encode(frames[:, 0]), actions[:, :-1], tasks, groups)
+        return (out.policy.logsumexp(-1).mean() + out.value_logits.logsumexp(-1).mean()
+                + out.reward_logits.logsumexp(-1).mean() + ssl_loss(model.ssl(out.next_latents, True), target).mean())
+    out = model(frames, actions, tasks)
+    return (out.policy_logits.logsumexp(-1).mean() + out.value_logits.logsumexp(-1).mean()
+            + out.reward_logits.logsumexp(-1).mean() + out.next_latents.square().mean())
+
+
+def bench_train(model: TaskModel, args: argparse.Namespace, device: torch.device, amp: Any,
                 peak: float) -> dict[str, float]:
     per_task = max(1, args.batch // args.tasks)
     batch = per_task * args.tasks
-    frames = torch.randint(0, 256, (batch, args.horizon, 3, 64, 64), dtype=torch.uint8, device=device)
-    actions = torch.randint(0, NUM_ACTIONS, (batch, args.horizon), device=device)
+    steps = args.horizon + (1 if isinstance(model, MuZeroModel) else 0)  # MuZero also encodes o_H (SSL target)
+    frames = torch.randint(0, 256, (batch, steps, 3, 64, 64), dtype=torch.uint8, device=device)
+    actions = torch.randint(0, NUM_ACTIONS, (batch, steps), device=device)
     tasks = torch.arange(args.tasks, device=device).repeat_interleave(per_task)
     model.train()
 
     def step() -> None:
         model.zero_grad(set_to_none=True)
         with amp():
-            out = model(frames, actions, tasks)
-            loss = (out.policy_logits.logsumexp(-1).mean() + out.value_logits.logsumexp(-1).mean()
-                    + out.reward_logits.logsumexp(-1).mean() + out.next_latents.square().mean())
+            loss = training_loss(model, frames, actions, tasks)
         loss.backward()
 
     reset_peak_memory(device)
@@ -68,16 +95,19 @@ def bench_train(model: WorldModel, args: argparse.Namespace, device: torch.devic
             **efficiency("train", call_cost(step), sec, peak, kernel_seconds(step, device))}
 
 
-def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.device, amp: Any,
+def bench_search(model: TaskModel, args: argparse.Namespace, device: torch.device, amp: Any,
                  peak: float, use_bf16: bool) -> dict[str, float]:
-    roots, capacity = args.roots, args.context
+    roots = args.roots
+    capacity = 0 if isinstance(model, MuZeroModel) else args.context
     model.eval()
     compare_packed = device.type == "cpu" and MKL_PACKED and not use_bf16
     frames = torch.randint(0, 256, (roots, 3, 64, 64), dtype=torch.uint8, device=device)
     tasks = torch.arange(roots, device=device) % args.tasks
-    with torch.no_grad(), amp():
-        context = Context(model.encode(frames.repeat(capacity, 1, 1, 1)).view(capacity, roots, -1).transpose(0, 1),
-                          torch.randint(0, NUM_ACTIONS, (roots, capacity), device=device),
+    context = Context.empty(roots, 0, model.latent_dim, device)
+    if capacity:
+        with torch.no_grad(), amp():
+            latents = model.encode(frames.repeat(capacity, 1, 1, 1)).view(capacity, roots, -1).transpose(0, 1)
+        context = Context(latents, torch.randint(0, NUM_ACTIONS, (roots, capacity), device=device),
                           torch.full((roots,), capacity, device=device))
     tree = random_tree(roots, args.sims, NUM_ACTIONS, device)
 
@@ -85,7 +115,7 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
         with torch.no_grad(), amp():
             sync(device)
             t0 = busy_time(device)
-            session, _, _ = start_search(model, frames, tasks, context, args.sims)
+            session, _, _ = open_search(model, frames, tasks, context, args.sims)
             sync(device)
             t1 = busy_time(device)
             for parent, action, node in tree:
@@ -104,7 +134,7 @@ def bench_search(model: WorldModel, args: argparse.Namespace, device: torch.devi
             unpacked.append(search()[1])
             use_packed_weights(model, True)
     with torch.no_grad(), amp():
-        session, _, _ = start_search(model, frames, tasks, context, args.sims)
+        session, _, _ = open_search(model, frames, tasks, context, args.sims)
         with OpCounter() as counter:
             cost = call_cost(lambda: session.expand(*tree[0]))
         kernel_s = kernel_seconds(lambda: session.expand(*tree[0]), device, calls=10, warmup=1)
@@ -125,11 +155,11 @@ def work_line(numbers: dict[str, float], name: str) -> str:
     return line
 
 
-def parameter_counts(cfg: ModelConfig, tasks: int, horizon: int) -> dict[int, dict[str, int]]:
+def parameter_counts(cfg: ModelConfig, tasks: int, horizon: int, kind: str = "unizero") -> dict[int, dict[str, int]]:
     counts = {}
     for nlayer in PARAM_LAYERS:
         with torch.device("meta"):
-            model = WorldModel(ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), tasks, NUM_ACTIONS, horizon)
+            model = build(kind, ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), tasks, horizon)
         counts[nlayer] = model.num_parameters()
     return counts
 
@@ -138,6 +168,8 @@ def main() -> None:
     p = argparse.ArgumentParser(prog=sys.argv[0], description=__doc__.splitlines()[0])
     add_common_args(p)
     p.add_argument("--nlayer", type=int, nargs="+", default=[2, 12])
+    p.add_argument("--kind", nargs="+", choices=["unizero", "muzero"], default=["unizero"],
+                   help="world models to time, at the same width")
     p.add_argument("--batch", type=int, default=None, help="training sequences (default 256 on GPU, 16 on CPU)")
     p.add_argument("--tasks", type=int, default=8)
     p.add_argument("--horizon", type=int, default=10)
@@ -169,35 +201,40 @@ def main() -> None:
           f"{'bf16' if use_bf16 else 'fp32'} matmul peak {peak:.1f} GFLOP/s")
 
     numbers: dict[str, float] = {"matmul_peak_gflop_per_s": peak}
-    for nlayer in args.nlayer:
-        torch.manual_seed(0)
-        model = WorldModel(ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), args.tasks, NUM_ACTIONS,
-                           args.horizon).to(device)
-        if args.compile:
-            model.transformer = torch.compile(model.transformer, dynamic=False)
-        tr = bench_train(model, args, device, amp, peak)
-        print(f"nlayer {nlayer:2d} train fwd+bwd: batch {tr['batch']} x H {tr['horizon']}: "
-              f"{tr['samples_per_s']:8.1f} samples/s ({tr['sec_per_step'] * 1e3:.0f} ms/step), "
-              f"peak {tr['peak_memory_mb']:.0f} MB; {work_line(tr, 'train')}")
-        se = bench_search(model, args, device, amp, peak, use_bf16)
-        print(f"nlayer {nlayer:2d} search: {se['roots']} roots, context {se['context']}: root step "
-              f"{se['root_step_ms']:.1f} ms, expand {se['expand_ms']:.2f} ms/call "
-              f"({se['sims']} sims, {se['expand_kernels']} kernels per call), peak {se['peak_memory_mb']:.0f} MB; "
-              f"{work_line(se, 'expand')}")
-        if "packed_speedup" in se:
-            print(f"nlayer {nlayer:2d} search without packed weights: expand {se['expand_unpacked_ms']:.2f} ms/call; "
-                  f"packed weights {se['packed_speedup']:.2f}x faster")
-        numbers.update({f"nlayer{nlayer}_{k}": v for k, v in {**tr, **se}.items()})
-        del model
+    counts = {}
+    for kind in args.kind:
+        key = "" if kind == "unizero" else f"{kind}_"  # UniZero's keys as before, for --baseline
+        for nlayer in args.nlayer:
+            torch.manual_seed(0)
+            model = build(kind, ModelConfig(**{**asdict(cfg), "nlayer": nlayer}), args.tasks, args.horizon).to(device)
+            if args.compile and isinstance(model, WorldModel):
+                model.transformer = torch.compile(model.transformer, dynamic=False)
+            name = f"{kind} nlayer {nlayer:2d}"
+            tr = bench_train(model, args, device, amp, peak)
+            print(f"{name} train fwd+bwd: batch {tr['batch']} x H {tr['horizon']}: "
+                  f"{tr['samples_per_s']:8.1f} samples/s ({tr['sec_per_step'] * 1e3:.0f} ms/step), "
+                  f"peak {tr['peak_memory_mb']:.0f} MB; {work_line(tr, 'train')}")
+            se = bench_search(model, args, device, amp, peak, use_bf16)
+            print(f"{name} search: {se['roots']} roots, context {se['context']}: root step "
+                  f"{se['root_step_ms']:.1f} ms, expand {se['expand_ms']:.2f} ms/call "
+                  f"({se['sims']} sims, {se['expand_kernels']} kernels per call), peak {se['peak_memory_mb']:.0f} MB; "
+                  f"{work_line(se, 'expand')}")
+            if "packed_speedup" in se:
+                print(f"{name} search without packed weights: expand {se['expand_unpacked_ms']:.2f} ms/call; "
+                      f"packed weights {se['packed_speedup']:.2f}x faster")
+            numbers.update({f"{key}nlayer{nlayer}_{k}": v for k, v in {**tr, **se}.items()})
+            del model
 
-    counts = parameter_counts(cfg, args.tasks, args.horizon)
-    for nlayer, n in counts.items():
-        print(f"nlayer {nlayer:2d} parameters: total {n['total'] / 1e6:7.2f}M = encoder {n['encoder'] / 1e6:.2f}M "
-              f"+ backbone {n['backbone'] / 1e6:.2f}M + heads {n['heads'] / 1e6:.2f}M "
-              f"({args.tasks} x {n['heads_per_task'] / 1e6:.2f}M)")
+        counts[kind] = parameter_counts(cfg, args.tasks, args.horizon, kind)
+        for nlayer, n in counts[kind].items():
+            ssl = f" + SSL projection {n['ssl'] / 1e6:.2f}M (training only)" if "ssl" in n else ""
+            print(f"{kind} nlayer {nlayer:2d} parameters: total {n['total'] / 1e6:7.2f}M = encoder "
+                  f"{n['encoder'] / 1e6:.2f}M + backbone {n['backbone'] / 1e6:.2f}M + heads {n['heads'] / 1e6:.2f}M "
+                  f"({args.tasks} x {n['heads_per_task'] / 1e6:.2f}M){ssl}")
     numbers["peak_memory_mb"] = peak_memory_mb(device)
     print(f"peak memory ({'CUDA max allocated' if gpu else 'RSS'}): {numbers['peak_memory_mb']:.0f} MB")
     config = {"model": {**asdict(cfg), "latent_norm": cfg.latent_norm.value, "heads": cfg.heads.value},
               "amp": "bf16" if use_bf16 else "fp32", "compile": args.compile, "tasks": args.tasks,
-              "horizon": args.horizon, "parameters": counts}
+              "horizon": args.horizon, "parameters": counts.get("unizero", {}), "kinds": args.kind,
+              "parameters_by_kind": counts}
     report("model", config, numbers, args, device)
