@@ -32,10 +32,12 @@ from unizero_mt.run_folder import RunFolder, RunFolderError, flatten_config, wri
 from unizero_mt.tasks.registry import GAMES, random_normalized_score
 
 MULTITASK, SINGLE_TASK = "multitask", "single-task"
+UNIZERO = "unizero"
 RANDOM_NORMALIZED = "random_normalized"
 CURVE_METRICS = ("iqm", "mean")
 # Keys that differ between runs of one group: the seed, the games, and how a run was executed.
-_SAME_GROUP_KEYS = {"train.seed", "train.cpu_threads", "train.device", "train.resume", "model.nlayer"}
+_SAME_GROUP_KEYS = {"train.seed", "train.cpu_threads", "train.device", "train.resume", "model.nlayer",
+                    "model.kind"}
 _SAME_GROUP_PREFIXES = ("tasks.", "logging.")
 FORMATS = ("png",)
 LATENTS_FILE = "latents.npz"
@@ -50,19 +52,24 @@ class Study:
     score: str  # normalized_score, max_normalized (DMControl) or random_normalized
 
 
-def _groups(runs: pd.DataFrame) -> pd.Series:
-    """`<setting> nlayer=<n>[ <key>=<value> ...]` per run, with the keys that vary within the setting."""
-    configs = {run: {k: str(v) for k, v in flatten_config(read_config(Path(path))).items()}  # str: hashable lists
-               for run, path in zip(runs["run"], runs["path"])}
+def _model_kind(config: dict) -> str:
+    """A run's world model (``model.kind``); runs from before MuZero existed are UniZero."""
+    return str(config.get("model.kind", UNIZERO))
+
+
+def _groups(runs: pd.DataFrame, configs: dict[str, dict[str, str]]) -> pd.Series:
+    """`[<kind> ]<setting> nlayer=<n>[ <key>=<value> ...]` per run, with the keys that vary within the kind and
+    setting; UniZero runs carry no kind prefix and MuZero runs no nlayer (a recurrent model has no layers)."""
     labels = pd.Series("", index=runs.index)
-    for setting, members in runs.groupby("setting"):
+    for (kind, setting), members in runs.groupby(["kind", "setting"]):
         flat = [configs[r] for r in members["run"]]
         keys = sorted({k for c in flat for k in c})
         varying = [k for k in keys if k not in _SAME_GROUP_KEYS and not k.startswith(_SAME_GROUP_PREFIXES)
                    and len({c.get(k) for c in flat}) > 1]
         for index, run, nlayer in zip(members.index, members["run"], members["nlayer"]):
             extra = "".join(f" {k.split('.')[-1]}={configs[run].get(k)}" for k in varying)
-            labels[index] = f"{setting} nlayer={nlayer}{extra}"
+            head = f"{setting} nlayer={nlayer}" if kind == UNIZERO else f"{kind} {setting}"
+            labels[index] = head + extra
     return labels
 
 
@@ -71,8 +78,11 @@ def load_study(paths: str | Path | list[str | Path]) -> Study:
     loaded = load_runs(paths)
     runs = loaded.runs.copy()
     runs["setting"] = [SINGLE_TASK if len(games) == 1 else MULTITASK for games in runs["games"]]
-    runs["group"] = _groups(runs)
-    evals = loaded.eval.merge(runs[["run", "setting", "group"]], on="run", validate="many_to_one")
+    configs = {run: {k: str(v) for k, v in flatten_config(read_config(Path(path))).items()}  # str: hashable lists
+               for run, path in zip(runs["run"], runs["path"])}
+    runs["kind"] = [_model_kind(configs[run]) for run in runs["run"]]
+    runs["group"] = _groups(runs, configs)
+    evals = loaded.eval.merge(runs[["run", "setting", "kind", "group"]], on="run", validate="many_to_one")
     tasks = sorted(evals["task"].unique())
     unknown = [t for t in tasks if t not in GAMES]
     if unknown:
@@ -90,7 +100,7 @@ def final_scores(study: Study) -> pd.DataFrame:
     """One row per (run, task) at its last evaluation: group, setting, return and score."""
     last = scaling.scores_at(study.eval, None, study.score)
     returns = scaling.scores_at(study.eval, None, "return")[["run", "task", "return"]]
-    return (last.merge(returns, on=["run", "task"]).merge(study.runs[["run", "setting", "group"]], on="run")
+    return (last.merge(returns, on=["run", "task"]).merge(study.runs[["run", "setting", "kind", "group"]], on="run")
             .sort_values(["group", "task", "seed"], ignore_index=True))
 
 
@@ -106,28 +116,56 @@ def per_game_table(final: pd.DataFrame, score: str, reps: int = 2000, seed: int 
     return pd.DataFrame(rows)
 
 
+def comparison_pairs(final: pd.DataFrame) -> list[tuple[str, str]]:
+    """The (X, Y) groups the study compares: each UniZero multitask group against each single-task group and
+    against each multitask group of another world model (the paper's MT vs ST and UniZero vs MuZero)."""
+    kinds = final.groupby("group")[["kind", "setting"]].first()
+    x_groups = kinds[(kinds["kind"] == UNIZERO) & (kinds["setting"] == MULTITASK)].index
+    y_groups = kinds[(kinds["setting"] == SINGLE_TASK)
+                     | ((kinds["setting"] == MULTITASK) & (kinds["kind"] != UNIZERO))].index
+    return [(x, y) for x in sorted(x_groups) for y in sorted(y_groups)]
+
+
 def poi_table(final: pd.DataFrame, score: str, reps: int = 2000, seed: int = 0) -> pd.DataFrame:
-    """P(multitask group > single-task group) over their shared games, with a stratified-bootstrap CI."""
+    """P(X > Y) over the shared games of each pair of ``comparison_pairs``, with a stratified-bootstrap CI."""
     rows = []
-    groups = final.groupby("group")
-    mt = sorted(g for g, c in groups if (c["setting"] == MULTITASK).all())
-    st = sorted(g for g, c in groups if (c["setting"] == SINGLE_TASK).all())
-    for x_group in mt:
-        for y_group in st:
-            x = scores_by_task(final[final["group"] == x_group], score=score)
-            y = scores_by_task(final[final["group"] == y_group], score=score)
-            shared = sorted(set(x) & set(y))
-            if not shared:
-                continue
-            est = probability_of_improvement_ci({t: x[t] for t in shared}, {t: y[t] for t in shared},
-                                                reps=reps, seed=seed)
-            rows.append({"x": x_group, "y": y_group, "value": est.value, "low": est.low, "high": est.high,
-                         "n_tasks": len(shared)})
+    for x_group, y_group in comparison_pairs(final):
+        x = scores_by_task(final[final["group"] == x_group], score=score)
+        y = scores_by_task(final[final["group"] == y_group], score=score)
+        shared = sorted(set(x) & set(y))
+        if not shared:
+            continue
+        est = probability_of_improvement_ci({t: x[t] for t in shared}, {t: y[t] for t in shared},
+                                            reps=reps, seed=seed)
+        rows.append({"x": x_group, "y": y_group, "value": est.value, "low": est.low, "high": est.high,
+                     "n_tasks": len(shared)})
     return pd.DataFrame(rows, columns=["x", "y", "value", "low", "high", "n_tasks"])
 
 
+def plot_groups_per_game(table: pd.DataFrame, score: str) -> Figure:
+    """One panel per game: every group's mean final score side by side, with its bootstrap 95% CI."""
+    games = sorted(table["task"].unique())
+    groups = sorted(table["group"].unique())
+    fig = Figure(figsize=(2.2 + 1.1 * len(groups) * len(games) / 2, 3.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(games), sharey=False))
+    colors = {g: f"C{i}" for i, g in enumerate(groups)}
+    for ax, game in zip(axes, games):
+        cells = table[table["task"] == game].set_index("group").reindex(groups)
+        x = np.arange(len(groups))
+        value = cells[score].to_numpy()
+        err = np.stack([value - cells[f"{score}_low"].to_numpy(), cells[f"{score}_high"].to_numpy() - value])
+        ax.bar(x, value, yerr=err, capsize=3, color=[colors[g] for g in groups])
+        ax.axhline(0, color="gray", linewidth=0.8)
+        ax.set_xticks(x, groups, rotation=60, ha="right", fontsize=7)
+        ax.set_title(game, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].set_ylabel(score_label(score))
+    fig.suptitle("Final score per game and group (mean over seeds, 95% CI)", fontsize=10)
+    return fig
+
+
 def plot_poi(table: pd.DataFrame) -> Figure:
-    """One row per (multitask, single-task) pair: P(X > Y) with its 95% CI; 0.5 means no difference."""
+    """One row per compared pair: P(X > Y) with its 95% CI; 0.5 means no difference."""
     fig = Figure(figsize=(6.4, 1.2 + 0.45 * len(table)), layout="constrained")
     ax = fig.subplots()
     y = np.arange(len(table))[::-1]
@@ -189,7 +227,8 @@ def results_markdown(study: Study, table: pd.DataFrame, aggregates: pd.DataFrame
     if not poi.empty:
         cells = pd.DataFrame({"X": poi["x"], "Y": poi["y"], "games": poi["n_tasks"],
                               "P(X > Y)": [_ci(*r) for r in zip(poi["value"], poi["low"], poi["high"])]})
-        text += ["\n## Probability of improvement (multitask X over single-task Y)\n", _markdown(cells)]
+        text += ["\n## Probability of improvement (UniZero multitask X over single-task or MuZero multitask Y)\n",
+                 _markdown(cells)]
     return "\n".join(text)
 
 
@@ -203,7 +242,7 @@ def _has_checkpoint(run_dir: Path) -> bool:
 def study_latents(study: Study, out: Path) -> dict[str, np.ndarray] | None:
     """Latents of the trained multitask model: rolled out from a checkpointed multitask run when there is one
     (the single-task groups' nlayer first, then the lowest seed), else the saved OUT/latents.npz."""
-    mt = study.runs[study.runs["setting"] == MULTITASK]
+    mt = study.runs[(study.runs["setting"] == MULTITASK) & (study.runs["kind"] == UNIZERO)]
     st_nlayers = set(study.runs.loc[study.runs["setting"] == SINGLE_TASK, "nlayer"])
     order = mt.assign(other=~mt["nlayer"].isin(st_nlayers)).sort_values(["other", "nlayer", "seed", "run"])
     for path in order["path"]:
@@ -234,11 +273,12 @@ def write_study(paths: str | Path | list[str | Path], out: str | Path, reps: int
     aggregates = aggregate_table(final, by=["group"], score=score, reps=reps, seed=seed)
     aggregates["cell"] = [_ci(*r) for r in zip(aggregates["value"], aggregates["low"], aggregates["high"])]
     poi = poi_table(final, score, reps=reps, seed=seed)
+    figures["groups_per_game"] = plot_groups_per_game(table, score)
     for name, df in (("curves", agg), ("final_scores", final), ("final_per_game", table),
                      ("final_aggregates", aggregates.drop(columns="cell")), ("poi", poi)):
         write_csv_atomic(df, out / f"{name}.csv")
     write_text_atomic(out / "results.md", "# Study results\n\n" + results_markdown(study, table, aggregates, poi))
-    eval_mt = study.eval[study.eval["setting"] == MULTITASK]
+    eval_mt = study.eval[(study.eval["setting"] == MULTITASK) & (study.eval["kind"] == UNIZERO)]
     if not eval_mt.empty:
         scaling_csv, figures["scaling"] = plot_scaling_with_reference(eval_mt, final, score, reps, seed)
         write_csv_atomic(scaling_csv, out / "scaling.csv")

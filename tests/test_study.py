@@ -22,7 +22,7 @@ from launch import sweep
 from unizero_mt.hydra_app import compose
 from unizero_mt.tasks.registry import GAMES
 
-FIGURES = ("curves", "curves_per_game", "scaling", "poi", "tsne")
+FIGURES = ("curves", "curves_per_game", "groups_per_game", "scaling", "poi", "tsne")
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
 
 
@@ -204,6 +204,48 @@ def test_study_group_names_a_key_that_varies_within_a_setting(tmp_path):
     assert groups["nl8_s0"] == "multitask nlayer=8 num_simulations=8"
     assert groups["nl8_s1"] == "multitask nlayer=8 num_simulations=16"
     assert groups["st_Pong_nl4_s0"] == "single-task nlayer=4"
+
+
+def three_group_final(scores: dict[tuple[str, str, str], list[float]]) -> pd.DataFrame:
+    """Final-score rows from {(kind, setting, game): one score per seed}, grouped as ``load_study`` names them."""
+    rows = []
+    for (kind, setting, game), values in scores.items():
+        group = f"{setting} nlayer=2" if kind == study.UNIZERO else f"{kind} {setting}"
+        rows += [{"run": f"{group}/{game}/{seed}", "task": game, "kind": kind, "setting": setting, "group": group,
+                  "seed": seed, "score": v} for seed, v in enumerate(values)]
+    return pd.DataFrame(rows)
+
+
+def test_three_group_design_compares_unizero_multitask_with_single_task_and_with_muzero_by_hand():
+    mt, st, mz = (study.UNIZERO, study.MULTITASK), (study.UNIZERO, study.SINGLE_TASK), ("muzero", study.MULTITASK)
+    final = three_group_final({
+        (*mt, "A"): [3, 5, 7], (*mt, "B"): [1, 2, 3],
+        (*st, "A"): [4, 6, 8], (*st, "B"): [0, 0, 0],  # A: 3 of 9 pairs won (5>4, 7>4, 7>6) -> 1/3; B: 1
+        (*mz, "A"): [3, 3, 3], (*mz, "B"): [2, 2, 2],  # A: ties 1/2 x 1, wins 2 -> (0.5 + 1 + 1) / 3; B: (0 + .5 + 1)/3
+    })
+    assert study.comparison_pairs(final) == [("multitask nlayer=2", "muzero multitask"),
+                                             ("multitask nlayer=2", "single-task nlayer=2")]
+    poi = study.poi_table(final, "score", reps=500).set_index("y")
+    assert poi.loc["single-task nlayer=2", "value"] == pytest.approx((1 / 3 + 1) / 2)
+    assert poi.loc["muzero multitask", "value"] == pytest.approx((2.5 / 3 + 1.5 / 3) / 2)
+    for y in poi.index:
+        assert poi.loc[y, "low"] <= poi.loc[y, "value"] <= poi.loc[y, "high"] and poi.loc[y, "n_tasks"] == 2
+
+
+def test_muzero_runs_group_by_kind_and_are_not_the_scaling_or_tsne_model(tmp_path):
+    root = synthetic_study(tmp_path / "s")
+    for seed in (0, 1):
+        run = write_run(root / f"mz_s{seed}", f"mz_s{seed}", 4, seed, games=["Pong", "Boxing"])
+        config = run / "config.yaml"
+        config.write_text(config.read_text().replace("model:\n", "model:\n  kind: muzero\n"))
+    loaded = study.load_study(root)
+    groups = dict(zip(loaded.runs["run"], loaded.runs["group"]))
+    assert groups["mz_s0"] == groups["mz_s1"] == "muzero multitask" and groups["nl4_s0"] == "multitask nlayer=4"
+    pairs = study.comparison_pairs(study.final_scores(loaded))
+    assert ("multitask nlayer=8", "muzero multitask") in pairs and ("muzero multitask", "single-task nlayer=4") \
+        not in pairs and len(pairs) == 4
+    table = study.per_game_table(study.final_scores(loaded), loaded.score, reps=100)
+    assert len(study.plot_groups_per_game(table, loaded.score).axes) == 2  # one panel per game
 
 
 def test_minatar_scores_are_random_normalized(tmp_path):
