@@ -153,16 +153,28 @@ def test_minatar_games_draw_64x64_frames_with_noop_starts():
     from unizero_mt.tasks.minatar import MinAtarEnvs
 
     for game in SUITES["minatar"]:
-        envs = MinAtarEnvs(game, 8, EnvConfig(), full_action_space=True, training=True, seed=0)
+        envs = MinAtarEnvs(game, 8, EnvConfig(minatar_obs="frames"), full_action_space=True, training=True, seed=0)
         obs = envs.reset()
         assert obs.shape == (8, 3, 64, 64) and obs.dtype == np.uint8 and envs.num_actions == 6
         step = envs.step(np.zeros(8, dtype=np.int64))
         assert step.obs.shape == (8, 3, 64, 64) and step.reward.shape == (8,)
-    envs = MinAtarEnvs("MinAtarSpaceInvaders", 8, EnvConfig(), full_action_space=True, training=False, seed=0)
+    envs = MinAtarEnvs("MinAtarSpaceInvaders", 8, EnvConfig(minatar_obs="frames"), full_action_space=True,
+                       training=False, seed=0)
     frames = envs.reset()
     assert len({f.tobytes() for f in frames}) > 1, "no-op starts must vary a deterministic game's episodes"
     minimal = MinAtarEnvs("MinAtarBreakout", 1, EnvConfig(), full_action_space=False, training=True, seed=0)
     assert minimal.num_actions == 3
+
+
+def test_minatar_planes_are_the_games_own_state():
+    from unizero_mt.tasks.minatar import MinAtarEnvs, state_channels
+
+    assert [state_channels(g) for g in ("MinAtarBreakout", "MinAtarAsterix", "MinAtarFreeway", "MinAtarSeaquest",
+                                        "MinAtarSpaceInvaders")] == [4, 4, 7, 10, 6]
+    envs = MinAtarEnvs("MinAtarBreakout", 3, EnvConfig(), full_action_space=True, training=True, seed=0)
+    obs = envs.reset()
+    assert obs.shape == (3, 4, 10, 10) and obs.dtype == np.uint8 and set(np.unique(obs)) <= {0, 1}
+    np.testing.assert_array_equal(obs[0], envs._envs[0].state().transpose(2, 0, 1))
 
 
 def test_minatar_episode_end_resets_only_the_ended_envs():

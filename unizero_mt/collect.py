@@ -18,6 +18,7 @@ import torch
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import ContextWindow
+from unizero_mt.model.representation import ObsKind
 from unizero_mt.model.search_inference import start_search
 from unizero_mt.precision import autocast, uses_bf16
 from unizero_mt.profiling import StageTimer, TimedSession, stage
@@ -53,15 +54,18 @@ class Actor:
         self.action_dims = [int(n) for n in legal[self.tasks].sum(1).tolist()] if self.continuous else []  # per task
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device,
                                      legal.shape[1] if self.continuous else None)
-        self.obs = self._observations([env.reset() for env in self.envs])  # [S, 3, 64, 64] or [S, O]
+        self.obs = self._observations([env.reset() for env in self.envs])  # [S, 3, 64, 64], [S, C, 10, 10] or [S, O]
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
         self.timer: StageTimer | None = None  # benchmarks install one to split a step's time
 
     def padded(self, obs: np.ndarray) -> np.ndarray:
-        """One task's observations [N, ...] as the model takes them: vectors zero-padded to [N, O], frames as is."""
-        if not self.continuous:
+        """One task's observations [N, ...] as the model takes them: vectors zero-padded to [N, O], planes to
+        [N, C, 10, 10] (channels), frames as is."""
+        kind = self.model.obs.kind
+        if kind is ObsKind.frames:
             return obs
-        return np.pad(obs, ((0, 0), (0, self.model.obs_shape[0] - obs.shape[1]))).astype(np.float32, copy=False)
+        pad = [(0, 0), (0, self.model.obs_shape[0] - obs.shape[1])] + [(0, 0)] * (obs.ndim - 2)
+        return np.pad(obs, pad).astype(self.model.obs.dtype, copy=False)
 
     def _observations(self, parts: list[np.ndarray]) -> np.ndarray:
         """Every task's observations [N_k, ...] as one batch [S, ...]."""

@@ -58,6 +58,13 @@ class LifeLoss(str, Enum):
     ignore = "ignore"  # nothing
 
 
+class MinAtarObs(str, Enum):
+    """What a MinAtar game shows the model."""
+
+    planes = "planes"  # its own [C, 10, 10] boolean state, channels padded over the suite (model/plane_encoder.py)
+    frames = "frames"  # drawn as a (3, 64, 64) RGB frame for the Atari encoder (exercises that path cheaply)
+
+
 class EnvBackend(str, Enum):
     ale_vector = "ale_vector"  # ale_py's native multithreaded AtariVectorEnv
     gym_sync = "gym_sync"  # gymnasium SyncVectorEnv over AtariPreprocessing
@@ -87,6 +94,7 @@ class EnvConfig:
     # DMControl (appendix A, as TD-MPC2): no termination, no clipping, no no-ops; the keys above are Atari's.
     dmc_action_repeat: int = 2
     dmc_episode_frames: int = 1_000  # 500 agent steps
+    minatar_obs: MinAtarObs = MinAtarObs.planes
 
 
 @dataclass
@@ -99,6 +107,7 @@ class ModelConfig:
     dropout: float = 0.1
     encoder_channels: int = 256
     encoder_res_blocks: int = 1
+    plane_channels: int = 16  # MinAtar planes: the 3x3 conv's width (MinAtar's own baselines use 16)
     latent_norm: LatentNorm = LatentNorm.simnorm
     simnorm_dim: int = 8
     simnorm_temperature: float = 1.0
@@ -209,7 +218,8 @@ class ConfigError(ValueError):
 _POSITIVE_INTS = {
     "env.num_envs", "env.frame_skip", "env.max_episode_frames", "env.num_threads", "env.dmc_action_repeat",
     "env.dmc_episode_frames",
-    "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.simnorm_dim",
+    "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.plane_channels",
+    "model.simnorm_dim",
     "model.head_hidden", "model.support_bins",
     "search.num_simulations", "search.num_sampled_actions", "search.infer_context",
     "train.env_steps", "train.horizon", "train.task_batch_size", "train.td_steps", "train.buffer_capacity",

@@ -12,16 +12,18 @@ import torch
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from unizero_mt.config import Config, ConfigError, TargetUpdate
 import numpy as np
+
+from unizero_mt.config import Config, ConfigError, MinAtarObs, TargetUpdate
 
 from unizero_mt.data.replay import TaskReplay, replay_nbytes
 from unizero_mt.model.packed_linear import packed_copy_bytes
 from unizero_mt.model.padded_inputs import TaskDims, prefix_masks
+from unizero_mt.model.representation import ObsSpec
 from unizero_mt.model.world_model import WorldModel
 from unizero_mt.run_folder import RunFolder, RunFolderError, read_config
 from unizero_mt.tasks.factory import action_count
-from unizero_mt.tasks.registry import DMC_TASKS, is_continuous
+from unizero_mt.tasks.registry import DMC_TASKS, GAMES, is_continuous
 
 GiB = 2**30
 
@@ -48,6 +50,19 @@ def task_dims(cfg: Config) -> TaskDims | None:
     return TaskDims.of([DMC_TASKS[g].obs_dim for g in games], [DMC_TASKS[g].action_dim for g in games])
 
 
+def obs_spec(cfg: Config) -> ObsSpec:
+    """What the suite's observations are: DMControl vectors, MinAtar planes (``env.minatar_obs=planes``), or frames."""
+    dims = task_dims(cfg)
+    if dims is not None:
+        return ObsSpec.vectors(dims)
+    games = list(cfg.tasks.games)
+    if GAMES[games[0]].kind == "minatar" and MinAtarObs(cfg.env.minatar_obs) is MinAtarObs.planes:
+        from unizero_mt.tasks.minatar import state_channels
+
+        return ObsSpec.planes([state_channels(game) for game in games])
+    return ObsSpec.frames()
+
+
 def legal_actions(cfg: Config, device: torch.device) -> torch.Tensor:
     """[T, A] bool: each game's full or minimal action set, padded to the largest; for a continuous suite,
     each task's action dims within the padded action vector (``TaskDims.action_mask``)."""
@@ -59,17 +74,20 @@ def legal_actions(cfg: Config, device: torch.device) -> torch.Tensor:
 
 
 def build_model(cfg: Config, legal: torch.Tensor) -> WorldModel:
-    """The world model for the suite: discrete actions on frames, or (DMControl) continuous actions on vectors."""
+    """The world model for the suite: discrete actions on frames or planes, or (DMControl) continuous actions on
+    vectors."""
     model = WorldModel(cfg.model, num_tasks=legal.shape[0], num_actions=legal.shape[1], horizon=cfg.train.horizon,
-                       dims=task_dims(cfg))
+                       dims=task_dims(cfg), obs=obs_spec(cfg))
     return model.to(legal.device)
 
 
 def new_replay(cfg: Config, model: WorldModel, legal: torch.Tensor, task_id: int) -> TaskReplay:
-    """The replay of one task: frames and the action set's policy, or for a continuous suite padded observation
-    vectors, the continuous action column with the task's mask and K = search.num_sampled_actions root samples."""
+    """The replay of one task: frames or padded planes (uint8) and the action set's policy, or for a continuous suite
+    padded observation vectors, the continuous action column with the task's mask and K = search.num_sampled_actions
+    root samples."""
     if not model.continuous:
-        return TaskReplay(cfg.train.buffer_capacity, cfg.env.num_envs, legal.shape[1], task_id)
+        return TaskReplay(cfg.train.buffer_capacity, cfg.env.num_envs, legal.shape[1], task_id,
+                          obs_shape=model.obs_shape, obs_dtype=model.obs.dtype)
     return TaskReplay(cfg.train.buffer_capacity, cfg.env.num_envs, cfg.search.num_sampled_actions, task_id,
                       obs_shape=model.obs_shape, obs_dtype=np.float32, action_mask=legal[task_id].cpu().numpy())
 
@@ -135,7 +153,8 @@ def memory_plan(cfg: Config, model: WorldModel, num_actions: int, tasks: int, de
         per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, cfg.search.num_sampled_actions,
                                  model.obs_shape, np.float32, num_actions)
     else:
-        per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, num_actions)
+        per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, num_actions, model.obs_shape,
+                                 model.obs.dtype)
     replay = tasks * per_task
     weights = sum(p.numel() * p.element_size() for p in model.parameters())
     target = 0 if cfg.train.target == TargetUpdate.none else 1
@@ -175,8 +194,11 @@ def load_run(run_dir: Path, device: torch.device) -> LoadedRun:
     if not folder.config_file.is_file():
         raise RunFolderError(f"{run_dir}: not a run folder (no {folder.config_file.name})")
     try:
+        stored = read_config(run_dir)
+        # A run folder from before env.minatar_obs drew MinAtar as frames.
+        stored.setdefault("env", {}).setdefault("minatar_obs", MinAtarObs.frames.value)
         cfg: Config = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(Config),  # type: ignore[assignment]
-                                                          read_config(run_dir)))
+                                                          stored))
         validate(cfg)
     except (OmegaConfBaseException, ConfigError) as err:
         raise RunFolderError(f"{folder.config_file}: {' '.join(str(err).split())}") from None

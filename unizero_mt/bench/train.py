@@ -11,6 +11,8 @@ matmul, convolution and attention kernels with their own efficiency (one profile
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 
@@ -19,23 +21,40 @@ from unizero_mt.bench.common import (bench_main, call_cost, efficiency, kernel_s
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner
-from unizero_mt.model.encoder import FRAME_SHAPE
+from unizero_mt.model.representation import ObsKind, ObsSpec
+from unizero_mt.model.world_model import WorldModel
 from unizero_mt.precision import precision_choice
 from unizero_mt.profiling import StageTimer, stage
-from unizero_mt.run_setup import build_model, legal_actions
+from unizero_mt.run_setup import build_model, legal_actions, new_replay
 
 REFERENCE = ["tasks=atari2", "model=single", "train.task_batch_size=32"]
 
 
-def filled_replays(num_tasks: int, num_actions: int, rows: int, seed: int) -> list[TaskReplay]:
+def random_obs(spec: ObsSpec, n: int, rng: np.random.Generator) -> np.ndarray:
+    """[n, *shape] observations of the suite's kind: random frames, 0/1 planes, normal vectors (0 where padded:
+    the masks zero them anyway)."""
+    if spec.kind is ObsKind.vectors:
+        return rng.standard_normal((n, *spec.shape)).astype(np.float32)
+    return rng.integers(0, 256 if spec.kind is ObsKind.frames else 2, (n, *spec.shape), dtype=np.uint8)
+
+
+def filled_replays(cfg: Config, model: WorldModel, legal: torch.Tensor, rows: int, seed: int) -> list[TaskReplay]:
+    """Each task's replay (two env slots) holding ``rows`` random steps per slot."""
     rng = np.random.default_rng(seed)
-    replays = [TaskReplay(rows * 2, 2, num_actions, k) for k in range(num_tasks)]
+    slots = 2
+    cfg = copy.deepcopy(cfg)
+    cfg.train.buffer_capacity, cfg.env.num_envs = rows * slots, slots
+    replays = [new_replay(cfg, model, legal, k) for k in range(legal.shape[0])]
+    width, a = replays[0].num_actions, legal.shape[1]
     for replay in replays:
-        for t in range(rows):
-            replay.add_step(rng.integers(0, 255, (2, 3, 64, 64), dtype=np.uint8), rng.integers(0, num_actions, 2),
-                            rng.random(2).astype(np.float32), np.zeros(2, np.float32), rng.random(2) < 0.01,
-                            np.full((2, num_actions), 1 / num_actions, np.float32), np.zeros(2, np.float32),
-                            rng.random(2) < 0.005, rng.integers(0, 255, (2, 3, 64, 64), dtype=np.uint8))
+        for _ in range(rows):
+            vectors = rng.uniform(-1, 1, (slots, a)).astype(np.float32) if model.continuous else None
+            samples = rng.uniform(-1, 1, (slots, width, a)).astype(np.float32) if model.continuous else None
+            replay.add_step(random_obs(model.obs, slots, rng), rng.integers(0, a, slots),
+                            rng.random(slots).astype(np.float32), np.zeros(slots, np.float32),
+                            rng.random(slots) < 0.01, np.full((slots, width), 1 / width, np.float32),
+                            np.zeros(slots, np.float32), rng.random(slots) < 0.005,
+                            random_obs(model.obs, slots, rng), action_vectors=vectors, root_actions=samples)
     return replays
 
 
@@ -45,7 +64,7 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     model = build_model(cfg, legal)
     learner = Learner(model, cfg, legal)
     window = cfg.train.horizon + cfg.train.td_steps
-    replays = filled_replays(len(cfg.tasks.games), legal.shape[1], 200, cfg.train.seed)
+    replays = filled_replays(cfg, model, legal, 200, cfg.train.seed)
     rng = np.random.default_rng(0)
     batch = cfg.train.task_batch_size * len(replays)
     print(f"train: {len(replays)} tasks x {cfg.train.task_batch_size} windows x H={cfg.train.horizon}, "
@@ -72,10 +91,10 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     numbers["matmul_peak_gflop_per_s"] = matmul_peak(device, learner.bf16)
     numbers.update(efficiency("update", call_cost(update), busy / updates, numbers["matmul_peak_gflop_per_s"],
                               kernel_seconds(update, device)))
-    if not model.continuous:  # the encoder's share of the update's FLOPs, for reading them
-        frame = torch.zeros(1, *FRAME_SHAPE, dtype=torch.uint8, device=device)
-        with torch.no_grad():
-            numbers["encoder_mflop_per_frame"] = call_cost(lambda: model.encode(frame)).flops / 1e6
+    obs = model.obs.zeros(1).to(device)  # the encoder's share of the update's FLOPs, for reading them
+    task0 = torch.zeros(1, dtype=torch.long, device=device)
+    with torch.no_grad():
+        numbers["encoder_mflop_per_frame"] = call_cost(lambda: model.encode(obs, task0)).flops / 1e6
     numbers["busy_seconds_per_update"] = busy / updates
     numbers["ms_per_window"] = 1e3 * elapsed / updates / batch
     numbers["busy_ms_per_window"] = 1e3 * busy / updates / batch

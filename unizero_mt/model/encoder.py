@@ -59,7 +59,7 @@ class ResBlock(nn.Module):
 
 
 class Encoder(nn.Module):
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, norm: LatentNormLayer | None = None):
         super().__init__()
         c = cfg.encoder_channels
         if c % 2:
@@ -75,14 +75,17 @@ class Encoder(nn.Module):
             *[ResBlock(c) for _ in range(cfg.encoder_res_blocks)],
         )
         self.proj = nn.Linear(c * 8 * 8, cfg.latent_dim)
-        self.norm = LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
+        self.norm = norm or LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
 
-    def forward(self, frames: Tensor) -> Tensor:
-        """uint8 [N, 3, 64, 64] -> normalized latents [N, D]."""
-        if frames.shape[1:] != FRAME_SHAPE:
-            raise ValueError(f"frames must be [N, {', '.join(map(str, FRAME_SHAPE))}], got {tuple(frames.shape)}")
+    def forward(self, frames: Tensor, task_ids: Tensor | None = None, groups: object = None) -> Tensor:
+        """uint8 [N, *S, 3, 64, 64] -> normalized latents [N, *S, D]; one network for all tasks (``task_ids`` and
+        ``groups`` are unused: the signature is every representation network's, ``model/representation.py``)."""
+        if frames.shape[-3:] != FRAME_SHAPE or frames.dim() < 4:
+            raise ValueError(f"frames must be [N, ..., {', '.join(map(str, FRAME_SHAPE))}], got {tuple(frames.shape)}")
+        lead = frames.shape[:-3]
+        frames = frames.reshape(-1, *FRAME_SHAPE)
         chunk = CPU_CHUNK_GRAD if torch.is_grad_enabled() else CPU_CHUNK_NO_GRAD
         parts = frames.split(chunk) if frames.device.type == "cpu" else [frames]
         features = [self.trunk(self.stem(part.to(torch.float32) / 255.0)).flatten(1) for part in parts]
         x = features[0] if len(features) == 1 else torch.cat(features)  # [N, C * 8 * 8]
-        return self.norm(self.proj(x))  # [N, D]
+        return self.norm(self.proj(x)).view(*lead, -1)  # [N, *S, D]

@@ -87,7 +87,7 @@ class VectorEncoder(nn.Module):
 
     def forward(self, obs: Tensor, task_ids: Tensor, groups: TaskGroups) -> Tensor:
         """obs [B, *S, O] float, task_ids [B], ``groups`` packing the B rows by task -> latents [B, *S, D]."""
-        x = apply_mask(obs, self.obs_mask[task_ids])
+        x = apply_mask(obs.float(), self.obs_mask[task_ids])
         h = self.fc1(groups.pack(x))  # [T, M * prod(S), hidden]
         h = F.gelu(F.layer_norm(h, h.shape[-1:]))
         return self.norm(groups.unpack(self.fc2(h), x.shape[:-1]))

@@ -10,8 +10,8 @@ head reads the action tokens (next latent z_{t+1} and reward r_t given z<=t, a<=
 
 Two kinds of task suites share this class (a suite is one kind, ``registry.check_games``):
 
-* discrete actions on frames (Atari, MinAtar): the conv encoder, an action embedding table and
-  policy logits over the padded action set;
+* discrete actions on frames (Atari) or MinAtar's [C, 10, 10] planes: the suite's encoder
+  (``model/representation.py``), an action embedding table and policy logits over the padded action set;
 * continuous actions on observation vectors (DMControl), when built with ``TaskDims``: a per-task
   MLP from the zero-padded observation [O] into the same SimNorm latent (``VectorEncoder``), a
   per-task linear embedding of the padded action [A] with its mask (``ActionEmbedding``), and the
@@ -29,11 +29,11 @@ import torch
 from torch import Tensor, nn
 
 from unizero_mt.config import HeadSharing, ModelConfig
-from unizero_mt.model.encoder import FRAME_SHAPE, Encoder
 from unizero_mt.model.gaussian_policy import Gaussian, GaussianDecisionHead
 from unizero_mt.model.heads import DecisionHead, DynamicsHead, TaskGroups
 from unizero_mt.model.latent_norm import LatentNormLayer
-from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims, VectorEncoder
+from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims
+from unizero_mt.model.representation import ObsKind, ObsSpec, build_representation
 from unizero_mt.model.support import Support
 from unizero_mt.model.transformer import Transformer
 
@@ -59,9 +59,10 @@ class ContinuousWorldModelOutput(WorldModelOutput):
 
 class WorldModel(nn.Module):
     def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, horizon: int,
-                 dims: TaskDims | None = None):
+                 dims: TaskDims | None = None, obs: ObsSpec | None = None):
         """``dims``: the observation and action sizes of continuous-action vector tasks (then ``num_actions``
-        must be ``dims.action_size``); None for discrete actions on frames."""
+        must be ``dims.action_size``); None for discrete actions. ``obs``: the suite's observations (default:
+        frames, or the vectors of ``dims``)."""
         super().__init__()
         if dims is not None and (dims.num_tasks != num_tasks or dims.action_size != num_actions):
             raise ValueError(f"TaskDims of {dims.num_tasks} tasks x {dims.action_size} action dims for a model of "
@@ -72,7 +73,10 @@ class WorldModel(nn.Module):
         self.horizon = horizon
         self.latent_dim = cfg.latent_dim
         self.continuous = dims is not None
-        self.obs_shape: tuple[int, ...] = FRAME_SHAPE if dims is None else (dims.obs_size,)
+        self.obs = obs or (ObsSpec.frames() if dims is None else ObsSpec.vectors(dims))
+        if (self.obs.kind is ObsKind.vectors) != self.continuous:
+            raise ValueError(f"{self.obs.kind.value} observations with {'continuous' if dims else 'discrete'} actions")
+        self.obs_shape: tuple[int, ...] = self.obs.shape
         self.num_head_sets = num_tasks if HeadSharing(cfg.heads) is HeadSharing.per_task else 1
         self.support = Support(cfg.support_bins, cfg.support_eps)
         d = cfg.latent_dim
@@ -80,16 +84,14 @@ class WorldModel(nn.Module):
         def latent_norm() -> LatentNormLayer:
             return LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
 
-        self.encoder: nn.Module
+        self.encoder = build_representation(cfg, self.obs)
         self.action_embedding: nn.Module
         self.decision_head: nn.Module
         if dims is None:
-            self.encoder = Encoder(cfg)
             self.action_embedding = nn.Embedding(num_actions, d)
             nn.init.normal_(self.action_embedding.weight, mean=0.0, std=0.02)
             self.decision_head = DecisionHead(self.num_head_sets, d, cfg.head_hidden, num_actions, cfg.support_bins)
         else:
-            self.encoder = VectorEncoder(dims, cfg.head_hidden, d, latent_norm())
             self.action_embedding = ActionEmbedding(dims, d)
             self.decision_head = GaussianDecisionHead(self.num_head_sets, d, cfg.head_hidden, dims.action_mask,
                                                       cfg.support_bins)
@@ -115,15 +117,15 @@ class WorldModel(nn.Module):
     def encode(self, obs: Tensor, task_ids: Tensor | None = None, groups: TaskGroups | None = None) -> Tensor:
         """Observations -> normalized latents (float32), any leading dims after the batch dim.
 
-        Discrete suites: uint8 frames [N, *S, 3, 64, 64] -> [N, *S, D]. Continuous suites: padded float vectors
-        [B, *S, O] with ``task_ids`` [B] (and optionally their ``task_groups``) -> [B, *S, D].
+        uint8 frames [N, *S, 3, 64, 64], uint8 planes [B, *S, C, 10, 10] or padded float vectors [B, *S, O]
+        -> [B, *S, D]. Planes and vectors are masked per task: they need ``task_ids`` [B] (and, for vectors,
+        optionally their ``task_groups``).
         """
-        if self.continuous:
-            if task_ids is None:
-                raise ValueError("a continuous-action model encodes observation vectors per task: pass task_ids")
-            return self.encoder(obs.float(), task_ids, self.input_groups(task_ids, groups)).float()
-        lead = obs.shape[:-3]
-        return self.encoder(obs.reshape(-1, *obs.shape[-3:])).float().view(*lead, -1)
+        if self.obs.per_task and task_ids is None:
+            raise ValueError(f"{self.obs.kind.value} are encoded per task: pass task_ids")
+        if self.obs.kind is ObsKind.vectors:
+            groups = self.input_groups(task_ids, groups)
+        return self.encoder(obs, task_ids, groups).float()
 
     def embed_actions(self, actions: Tensor, task_ids: Tensor | None = None,
                       groups: TaskGroups | None = None) -> Tensor:
@@ -151,8 +153,8 @@ class WorldModel(nn.Module):
 
     def forward(self, frames: Tensor, actions: Tensor, task_ids: Tensor,
                 groups: TaskGroups | None = None) -> WorldModelOutput:
-        """Training pass: observations (uint8 frames [B, L, 3, 64, 64], or padded vectors [B, L, O] for a
-        continuous suite), actions (long [B, L], or padded float [B, L, A]), task_ids long [B].
+        """Training pass: observations (uint8 frames [B, L, 3, 64, 64] or planes [B, L, C, 10, 10], or padded
+        vectors [B, L, O] for a continuous suite), actions (long [B, L], or padded float [B, L, A]), task_ids long [B].
 
         ``groups``: ``task_groups(task_ids)`` if the caller already has it.
         """

@@ -1,8 +1,10 @@
 """MinAtar games behind the same batched interface as the Atari envs.
 
-MinAtar states are (10, 10, C) boolean maps; each is drawn as a (3, 64, 64) uint8 RGB frame
-(one colour per channel, 6x upscaled, 2-pixel border) so the same encoder and the same code path
-serve both benchmarks. There are no lives and no frame skip. As with Atari, each episode starts
+MinAtar states are (10, 10, C) boolean maps. With ``env.minatar_obs=planes`` (the default) the envs
+give them as they are, uint8 [C, 10, 10] (the actor pads C to the suite's widest game, and
+``model/plane_encoder.py`` reads them); with ``frames`` each is drawn as a (3, 64, 64) uint8 RGB frame
+(one colour per channel, 6x upscaled, 2-pixel border) for the Atari encoder and code path. There
+are no lives and no frame skip. As with Atari, each episode starts
 with up to ``noop_max`` no-ops: some MinAtar games (Space Invaders) are deterministic, and without
 them a greedy policy would play the same episode in every evaluation env.
 """
@@ -10,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from unizero_mt.config import EnvConfig
+from unizero_mt.config import EnvConfig, MinAtarObs
 from unizero_mt.tasks.atari import EnvStep
 from unizero_mt.tasks.host_stepped import HostSteppedEnvs
 from unizero_mt.tasks.registry import GAMES
@@ -20,6 +22,18 @@ README_STICKY_ACTION_PROB = 0.1  # MinAtar's default, used by its random-policy 
 _SCALE, _BORDER = 6, 2
 _PALETTE = np.array([[255, 80, 80], [80, 255, 80], [80, 80, 255], [255, 255, 80], [255, 80, 255],
                      [80, 255, 255], [255, 160, 40], [160, 40, 255], [40, 160, 120], [200, 200, 200]], np.float32)
+
+
+def planes(states: np.ndarray) -> np.ndarray:
+    """[N, 10, 10, C] bool -> [N, C, 10, 10] uint8 (0 or 1)."""
+    return np.ascontiguousarray(states.transpose(0, 3, 1, 2), dtype=np.uint8)
+
+
+def state_channels(game: str) -> int:
+    """C, the number of planes of a MinAtar game (4 to 10)."""
+    from minatar import Environment
+
+    return int(Environment(GAMES[game].ale_id, sticky_action_prob=0.0).state_shape()[2])
 
 
 def render(states: np.ndarray) -> np.ndarray:
@@ -51,13 +65,14 @@ class MinAtarEnvs(HostSteppedEnvs):
         self.num_actions = len(self._actions)
         self.max_steps = cfg.max_episode_frames // cfg.frame_skip
         self.clip_rewards = cfg.clip_rewards
+        self._draw = planes if MinAtarObs(cfg.minatar_obs) is MinAtarObs.planes else render
         self._returns = np.zeros(num_envs)
         self._lengths = np.zeros(num_envs, dtype=np.int64)
 
     def _frames(self, rows: np.ndarray | None = None) -> np.ndarray:
-        """Frames of all envs, or of env ``rows`` only."""
+        """Observations (planes or frames) of all envs, or of env ``rows`` only."""
         envs = self._envs if rows is None else [self._envs[i] for i in rows]
-        return render(np.stack([env.state() for env in envs]))
+        return self._draw(np.stack([env.state() for env in envs]))
 
     def _start(self, env) -> None:
         """Reset, then 0..noop_max no-ops (restarting if an episode ends during them)."""
