@@ -33,14 +33,30 @@ def test_collect_and_train_benches_write_json_and_compare_to_a_baseline(tmp_path
     train = tmp_path / "train.json"
     bench("train", "--updates", "2", "--json", str(train), "--", *TINY)
     split = json.loads(train.read_text())["numbers"]
-    assert {"split_sample_s", "split_targets_s", "split_forward_backward_s", "split_optimizer_s",
-            "split_ema_s"} <= set(split)
+    assert {"split_sample_s", "split_targets_s", "split_encoder_s", "split_transformer_s", "split_heads_s",
+            "split_loss_s", "split_backward_s", "split_optimizer_s", "split_ema_s"} <= set(split)
     assert 0 < numbers["busy_ms_per_root"] and 0 < split["busy_ms_per_window"]
     assert 0 < split["encoder_mflop_per_frame"] / 1e3 < split["update_gflop"]  # one frame, a part of the update
     for part, name in ((numbers, "recurrent_step"), (split, "update")):
         assert part[f"{name}_gflop"] > 0 and part[f"{name}_weight_mb"] > 0
         assert part[f"{name}_efficiency"] == pytest.approx(
             part[f"{name}_gflop_per_s"] / part["matmul_peak_gflop_per_s"], rel=1e-6)
+
+
+@pytest.mark.parametrize("suite", ["tasks=minatar2", "tasks=dmc3"])
+def test_train_bench_split_covers_the_update(suite):
+    from unizero_mt.bench.train import SPLIT, measure_train
+    from unizero_mt.hydra_app import compose
+
+    torch.set_num_threads(1)
+    cfg = compose([suite, "+experiment=smoke", "train.task_batch_size=2", "train.device=cpu"])
+    numbers = measure_train(cfg, torch.device("cpu"), 3, 1)
+    stages = {k: numbers[f"split_{k}_s"] for k in SPLIT}
+    assert all(v > 0 for k, v in stages.items() if k != "sample"), stages  # every stage ran and was timed
+    total = numbers["split_update_s"]
+    assert sum(stages.values()) == pytest.approx(total, rel=0.1)  # the named stages hold all but <10% of it
+    assert sum(stages.values()) + numbers["split_other_s"] == pytest.approx(total, rel=1e-9)
+    assert numbers["split_pass_slowdown"] == pytest.approx(total / numbers["seconds_per_update"], rel=1e-6)
 
 
 def test_gpu_profile_code_path_runs_quick_on_cpu(tmp_path):

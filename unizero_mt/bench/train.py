@@ -4,7 +4,8 @@
 
 Default: the reference config (2 Atari tasks x 32 windows x H=10 = batch 64, 768-wide 2-layer
 transformer, conv encoder with 64 channels); replay filled with random frames. Throughput is
-timed first with no stage timer, the split in a second pass (``split_pass_slowdown``). The update
+timed first with no stage timer, the split in a second pass (``split_pass_slowdown``): ``split_<stage>_s``
+for ``SPLIT``'s stages, ``split_other_s`` the rest, adding up to that pass's ``split_update_s``. The update
 also gets its FLOPs (targets, forward and backward), forward weight bytes, achieved GFLOP/s and
 efficiency against the matmul peak measured in the same run, and the share of its time in
 matmul, convolution and attention kernels with their own efficiency (one profiled update).
@@ -28,6 +29,10 @@ from unizero_mt.profiling import StageTimer, stage
 from unizero_mt.run_setup import build_model, legal_actions, new_replay
 
 REFERENCE = ["tasks=atari2", "model=single", "train.task_batch_size=32"]
+# The update's stages in order: the target pass (target model: encoder, transformer, value head), the online
+# model's forward by part, the loss, backward, then the optimizer (gradient clip, host read, AdamW) and EMA.
+SPLIT = ("sample", "to_device", "targets", "encoder", "transformer", "heads", "loss", "backward", "optimizer",
+         "ema")
 
 
 def random_obs(spec: ObsSpec, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -81,13 +86,18 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     seconds_for(update, warmup, device)
     reset_peak_memory(device)
     elapsed, busy = wall_and_busy_seconds(update, updates, device)  # throughput first, without the split's syncs
-    timer = learner.timer = StageTimer(device)
+    timer = StageTimer(device)
+    learner.install_timer(timer)
     timed = seconds_for(update, updates, device)
     numbers = {"updates_per_s": updates / elapsed, "samples_per_s": updates * batch / elapsed,
                "seconds_per_update": elapsed / updates, "peak_memory_mb": peak_memory_mb(device),
                "split_pass_slowdown": timed / elapsed}
-    numbers.update({f"split_{k}_s": v / updates for k, v in timer.totals.items()})
-    timer = learner.timer = None
+    split = {f"split_{k}_s": timer.totals.get(k, 0.0) / updates for k in SPLIT}
+    split["split_other_s"] = timed / updates - sum(split.values())  # between stages: not attributed
+    numbers.update(split)
+    numbers["split_update_s"] = timed / updates
+    timer = None
+    learner.install_timer(None)
     numbers["matmul_peak_gflop_per_s"] = matmul_peak(device, learner.bf16)
     numbers.update(efficiency("update", call_cost(update), busy / updates, numbers["matmul_peak_gflop_per_s"],
                               kernel_seconds(update, device)))

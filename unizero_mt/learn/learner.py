@@ -93,7 +93,12 @@ class Learner:
         self.skipped_in_a_row = 0  # since the last finite one: the divergence test
         self.reanalyzed = 0  # reanalyses due so far: updates // train.reanalyze_interval, once done
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
-        self.timer: StageTimer | None = None  # benchmarks install one to split an update's time
+        self.timer: StageTimer | None = None  # benchmarks install one (``install_timer``) to split an update's time
+
+    def install_timer(self, timer: StageTimer | None) -> None:
+        """Time the update's stages, the online model's encoder, transformer and heads among them (the target
+        pass is one stage, ``targets``)."""
+        self.timer = self.model.timer = timer
 
     def _autocast(self):
         return autocast(self.device, self.bf16)
@@ -107,9 +112,9 @@ class Learner:
             encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
             target_latents = encoded[:, :h]  # rows 1..H
             actions = w.model_actions(self.target.continuous)
-            shifted = self.target.forward_latents(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h], w.task_ids,
-                                                  groups)
-        bootstrap = self.target.support.to_scalar(shifted.value_logits.float())  # [B, H]
+            value_logits = self.target.forward_values(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h], w.task_ids,
+                                                      groups)
+        bootstrap = self.target.support.to_scalar(value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
                                                   n, self.train_cfg.discount, h)
         return target_latents.float(), values, value_mask
@@ -124,13 +129,13 @@ class Learner:
             groups = self.model.task_groups(w.task_ids, int(np.bincount(windows.task_ids).max()))
         with stage(t, "targets"):
             target_latents, values, value_mask = self._targets(w, groups)
-        with stage(t, "forward_backward"):
+        self.model.train()
+        continuous = self.model.continuous
+        with self._autocast():  # stages encoder, transformer, heads (``WorldModel.timer``)
+            out = self.model(w.frames[:, :h], w.model_actions(continuous)[:, :h], w.task_ids, groups)
+        with stage(t, "loss"):
             masks = step_masks(w.has_action, w.same_episode, h)
             support = self.model.support
-            self.model.train()
-            continuous = self.model.continuous
-            with self._autocast():
-                out = self.model(w.frames[:, :h], w.model_actions(continuous)[:, :h], w.task_ids, groups)
             common = dict(
                 next_latents=out.next_latents, target_latents=target_latents,
                 reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),
@@ -142,6 +147,7 @@ class Learner:
                       if isinstance(out, ContinuousWorldModelOutput) else LossInputs(**common))
             _, terms = unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks)
             loss = terms["total"][self.own_tasks].sum() / self.num_tasks
+        with stage(t, "backward"):
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
         with stage(t, "optimizer"):

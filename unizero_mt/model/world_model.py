@@ -36,6 +36,7 @@ from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims
 from unizero_mt.model.representation import ObsKind, ObsSpec, build_representation
 from unizero_mt.model.support import Support
 from unizero_mt.model.transformer import Transformer
+from unizero_mt.profiling import StageTimer, stage
 
 
 Policy = Tensor | Gaussian  # logits [.., A] (discrete) or a tanh-Gaussian over the padded action [.., A]
@@ -98,6 +99,7 @@ class WorldModel(nn.Module):
         # Attention window: the H steps of a training sequence, so no token ever sees more.
         self.transformer = Transformer(d, cfg.nlayer, cfg.nhead, cfg.dropout, window_steps=horizon)
         self.dynamics_head = DynamicsHead(self.num_head_sets, d, cfg.head_hidden, cfg.support_bins, latent_norm())
+        self.timer: StageTimer | None = None  # benchmarks install one: encoder, transformer, heads of a forward
 
     def task_groups(self, task_ids: Tensor, capacity: int | None = None) -> TaskGroups:
         """The head packing for task ids [B]; with shared heads every task uses set 0.
@@ -159,7 +161,9 @@ class WorldModel(nn.Module):
         ``groups``: ``task_groups(task_ids)`` if the caller already has it.
         """
         groups = self.task_groups(task_ids) if groups is None else groups
-        return self.forward_latents(self.encode(frames, task_ids, groups), actions, task_ids, groups)  # [B, L, D]
+        with stage(self.timer, "encoder"):
+            latents = self.encode(frames, task_ids, groups)  # [B, L, D]
+        return self.forward_latents(latents, actions, task_ids, groups)
 
     def forward_latents(self, latents: Tensor, actions: Tensor, task_ids: Tensor,
                         groups: TaskGroups | None = None) -> WorldModelOutput:
@@ -169,13 +173,24 @@ class WorldModel(nn.Module):
         steps only, which is what a search path of that length computes (its tested reference).
         """
         groups = self.task_groups(task_ids) if groups is None else groups
-        x = self._interleave(latents, actions, task_ids, groups)  # [B, 2L, D]
-        h = self.transformer(x, torch.arange(x.shape[1], device=x.device))  # [B, 2L, D]
-        policy, value_logits = self.decide(h[:, 0::2], task_ids, groups)
-        next_latents, reward_logits = self.dynamics_head(h[:, 1::2], groups)
+        with stage(self.timer, "transformer"):
+            x = self._interleave(latents, actions, task_ids, groups)  # [B, 2L, D]
+            h = self.transformer(x, torch.arange(x.shape[1], device=x.device))  # [B, 2L, D]
+        with stage(self.timer, "heads"):
+            policy, value_logits = self.decide(h[:, 0::2], task_ids, groups)
+            next_latents, reward_logits = self.dynamics_head(h[:, 1::2], groups)
         if isinstance(policy, Gaussian):
             return ContinuousWorldModelOutput(latents, None, value_logits, reward_logits, next_latents, policy)
         return WorldModelOutput(latents, policy, value_logits, reward_logits, next_latents)
+
+    def forward_values(self, latents: Tensor, actions: Tensor, task_ids: Tensor,
+                       groups: TaskGroups | None = None) -> Tensor:
+        """Value logits [B, L, bins] of ``forward_latents`` alone (the learner's bootstrap values): the
+        dynamics head, whose outputs a bootstrap never reads, is not run."""
+        groups = self.task_groups(task_ids) if groups is None else groups
+        x = self._interleave(latents, actions, task_ids, groups)  # [B, 2L, D]
+        h = self.transformer(x, torch.arange(x.shape[1], device=x.device))  # [B, 2L, D]
+        return self.decide(h[:, 0::2], task_ids, groups)[1]
 
     def num_parameters(self) -> dict[str, int]:
         """Parameter counts: shared trunk (encoder + backbone with embeddings), per-task input adapters (the
