@@ -1,5 +1,6 @@
 # @package _global_
-# CPU learning check on MinAtar (docs/learning.md): small model, 16 simulations, 2 cores.
+# CPU learning check on MinAtar (docs/learning.md): small model, 16 simulations, MinAtar's own planes
+# (env.minatar_obs=planes, the default), one core per run.
 defaults:
   - override /tasks: minatar2
 model:
@@ -22,7 +23,9 @@ train:
   checkpoint_interval: 10000
   device: cpu
 eval:
-  interval: 2500
+  # 4 evaluations (5k, 10k, 15k, 20k env steps), not 8: with the update 5x cheaper, a greedy 16-root
+  # search per step of 8 episodes x 2 games up to 2,000 steps became the largest cost of the run.
+  interval: 5000
   episodes: 8
   max_episode_steps: 2000
 logging:

@@ -25,7 +25,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count
 
 from unizero_mt.model import Context, WorldModel
-from unizero_mt.model.encoder import FRAME_SHAPE
+from unizero_mt.model.representation import ObsKind
 from unizero_mt.model.heads import TaskLinear
 from unizero_mt.model.packed_linear import MKL_PACKED
 from unizero_mt.model.search_inference import start_search
@@ -174,7 +174,8 @@ def recurrent_step_cost(model: WorldModel, task_ids: torch.Tensor, context_steps
         frames = torch.rand(roots, *model.obs_shape, device=device)  # padded observation vectors
         action = torch.zeros(roots, model.num_actions, device=device)
     else:
-        frames = torch.randint(0, 256, (roots, *FRAME_SHAPE), dtype=torch.uint8, device=device)
+        high = 256 if model.obs.kind is ObsKind.frames else 2  # frames, or MinAtar's 0/1 planes
+        frames = torch.randint(0, high, (roots, *model.obs_shape), dtype=torch.uint8, device=device)
         action = torch.zeros(roots, dtype=torch.long, device=device)
     empty = Context.empty(roots, context_steps, model.latent_dim, device, action_size)
     context = Context(torch.rand_like(empty.latents), empty.actions, torch.full((roots,), context_steps, device=device))

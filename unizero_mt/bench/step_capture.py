@@ -17,7 +17,7 @@ from torch import Tensor
 
 from unizero_mt.bench.search import Expansion, random_context, random_tree
 from unizero_mt.config import Config
-from unizero_mt.model.encoder import FRAME_SHAPE
+from unizero_mt.model.representation import ObsKind
 from unizero_mt.model.search_inference import TreeSession, start_search
 from unizero_mt.precision import uses_bf16
 from unizero_mt.profiling import sync
@@ -69,7 +69,8 @@ def step_ways(cfg: Config, device: torch.device, ways: tuple[str, ...] = ("eager
     roots = legal.shape[0] * cfg.env.num_envs
     sims = cfg.search.num_simulations
     tasks = torch.arange(roots, device=device) % legal.shape[0]
-    frames = torch.randint(0, 256, (roots, *FRAME_SHAPE), dtype=torch.uint8, device=device)
+    high = 256 if model.obs.kind is ObsKind.frames else 2  # frames, or MinAtar's 0/1 planes
+    frames = torch.randint(0, high, (roots, *model.obs_shape), dtype=torch.uint8, device=device)
     context = random_context(cfg.model, roots, legal.shape[1], cfg.search.infer_context, device)
     tree = random_tree(roots, sims, legal.shape[1], device)
     bf16 = uses_bf16(device, cfg.train.precision)
