@@ -180,6 +180,13 @@ def test_mse_and_cosine_latent_losses_by_hand():
     assert cosine.tolist() == pytest.approx([1 - dot0 / n0, 1 - dot1 / n1], rel=1e-5)
 
 
+def test_l2_sum_latent_loss_is_the_papers_summed_squared_distance_by_hand():
+    out = latent_loss(PRED, TARGET, LatentLossSpec(LatentLoss.l2_sum, 0))
+    # step 0: (0, 0, -0.25, 0.25) -> 0.125; step 1: (0.3, -0.3, -0.5, 0.5) -> 0.18 + 0.5
+    assert out.tolist() == pytest.approx([0.125, 0.68], rel=1e-6)
+    assert out.tolist() == pytest.approx((4 * latent_loss(PRED, TARGET, MSE)).tolist(), rel=1e-6)
+
+
 def test_group_kl_needs_distribution_latents():
     cfg = Config(tasks=TasksConfig(name="t", games=["Pong"]), model=ModelConfig(latent_norm=LatentNorm.sigmoid))
     with pytest.raises(ConfigError, match="train.latent_loss"):

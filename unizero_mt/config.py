@@ -29,6 +29,7 @@ class HeadSharing(str, Enum):
 class LatentLoss(str, Enum):
     group_kl = "group_kl"  # KL(target || predicted) per SimNorm group, mean over groups (LightZero with SimNorm)
     mse = "mse"  # squared error, mean over the latent dims
+    l2_sum = "l2_sum"  # squared L2 distance, summed over the latent dims: the paper's eq. 3 as written
     cosine = "cosine"  # 1 - cosine similarity of the whole latents
 
 

@@ -7,6 +7,8 @@ The next-latent term (``train.latent_loss``), per step, on predicted z_hat and t
   SimNorm latents (N(0, 1) logits, V=8) it is about 29x ``mse`` (about 32x for nearby latents
   with near-uniform groups, 16-23x for nearby latents with sharper groups).
 - ``mse``: squared error averaged over the D dims (about 0.027 on independent random SimNorm latents).
+- ``l2_sum``: the paper's term as eq. 3 writes it, ||z_hat - z||^2 summed over the D dims (D x ``mse``;
+  on the same latents about 3.4 at D = 128 (4.5x ``group_kl``) and 21 at the paper's D = 768 (27x)).
 - ``cosine``: 1 - cos(z_hat, z) over the whole latent (about 17x ``mse`` on the same latents).
 ``train.latent_coef`` (10, the paper's and LightZero's weight) multiplies whichever is chosen.
 
@@ -62,6 +64,8 @@ def latent_loss(pred: torch.Tensor, target: torch.Tensor, spec: LatentLossSpec) 
     pred, target = pred.float(), target.float()
     if spec.kind is LatentLoss.mse:
         return (pred - target).pow(2).mean(-1)
+    if spec.kind is LatentLoss.l2_sum:
+        return (pred - target).pow(2).sum(-1)
     if spec.kind is LatentLoss.cosine:
         return 1 - F.cosine_similarity(pred, target, dim=-1)
     p = target.unflatten(-1, (-1, spec.group_size))  # [..., D/V, V]

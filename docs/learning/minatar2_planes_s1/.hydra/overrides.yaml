@@ -1,0 +1,2 @@
+- +experiment=minatar_cpu
+- train.seed=1
