@@ -1,4 +1,4 @@
-"""Data augmentation of training frames (``train.augmentation``): EfficientZero's random shift.
+"""Data augmentation of training frames (``train.augmentation``): EfficientZero's random shift, Atari frames only.
 
 ``shift``: each window's frames are padded by 4 pixels (edge replicated) and cropped back to 64 x 64
 at one random offset per window, the same for all of its steps (EfficientZero shifts a sample's
@@ -12,6 +12,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from unizero_mt.config import Augmentation
+from unizero_mt.model.encoder import FRAME_SHAPE
 
 SHIFT_PAD = 4
 
@@ -28,7 +29,8 @@ def random_shift(frames: Tensor, pad: int = SHIFT_PAD) -> Tensor:
 
 
 def augment(frames: Tensor, kind: Augmentation) -> Tensor:
-    """``frames`` [B, S, C, H, W] augmented as ``kind`` says; observation vectors [B, S, O] are never augmented."""
-    if Augmentation(kind) is Augmentation.none or frames.dim() != 5:
+    """Frames [B, S, 3, 64, 64] augmented as ``kind`` says; MinAtar planes and observation vectors never are
+    (a 4-pixel shift of a 10 x 10 board would move objects across it)."""
+    if Augmentation(kind) is Augmentation.none or tuple(frames.shape[2:]) != FRAME_SHAPE:
         return frames
     return random_shift(frames)

@@ -61,14 +61,17 @@ class MuZeroLearner(Learner):
             with torch.no_grad(), self._autocast():
                 real_next = m.encode(augment(w.frames[:, 1:h + 1], self.train_cfg.augmentation), w.task_ids, groups)
                 target_proj = m.ssl(real_next, with_grad=False)  # [B, H, P]
-        with stage(t, "forward_backward"):
+        m.train()
+        with self._autocast():
+            with stage(t, "encoder"):
+                root = m.encode(augment(w.frames[:, :1], self.train_cfg.augmentation), w.task_ids, groups)[:, 0]
+            with stage(t, "dynamics"):
+                out = m.unroll(root, w.model_actions(m.continuous)[:, :h], w.task_ids, groups, DYNAMICS_GRAD_SCALE)
+            with stage(t, "heads"):
+                predicted_proj = m.ssl(out.next_latents, with_grad=True)  # [B, H, P]
+        with stage(t, "loss"):
             masks = step_masks(w.has_action, w.same_episode, h)
             support = m.support
-            m.train()
-            with self._autocast():
-                root = m.encode(augment(w.frames[:, :1], self.train_cfg.augmentation), w.task_ids, groups)[:, 0]
-                out = m.unroll(root, w.model_actions(m.continuous)[:, :h], w.task_ids, groups, DYNAMICS_GRAD_SCALE)
-                predicted_proj = m.ssl(out.next_latents, with_grad=True)  # [B, H, P]
             common = dict(
                 next_latents=out.next_latents, target_latents=real_next,
                 reward_logits=out.reward_logits, reward_target=support.two_hot(w.rewards[:, :h]),

@@ -2,7 +2,7 @@
 
 Three functions on one latent space, the same SimNorm latents as UniZero's:
 
-    representation  s_0 = h(o_t)                     the shared encoder of ``TaskModel`` (frames or vectors)
+    representation  s_0 = h(o_t)                     UniZero's encoder (``TaskModel``: frames, planes or vectors)
     dynamics        s_{k+1}, r_k = g(s_k, a_k)       recurrent in latent space, no context, no KV cache
     prediction      pi_k, v_k = f(s_k)
 
@@ -32,6 +32,7 @@ from unizero_mt.config import ModelConfig
 from unizero_mt.model.heads import DynamicsHead, TaskGroups
 from unizero_mt.model.packed_linear import PackedLinear
 from unizero_mt.model.padded_inputs import TaskDims
+from unizero_mt.model.representation import ObsSpec
 from unizero_mt.model.task_model import Policy, TaskModel, latent_norm
 
 
@@ -85,8 +86,10 @@ def scale_gradient(x: Tensor, scale: float) -> Tensor:
 
 
 class MuZeroModel(TaskModel):
-    def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, dims: TaskDims | None = None):
-        super().__init__(cfg, num_tasks, num_actions, dims)
+    def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, dims: TaskDims | None = None,
+                 obs: ObsSpec | None = None):
+        """As ``WorldModel``'s, without a horizon: the unroll's length is its actions'."""
+        super().__init__(cfg, num_tasks, num_actions, dims, obs)
         d = cfg.latent_dim
         self.dynamics = trunk(d, cfg.nlayer)
         self.dynamics_head = DynamicsHead(self.num_head_sets, d, cfg.head_hidden, cfg.support_bins, latent_norm(cfg))

@@ -3,9 +3,10 @@
 ``TaskModel`` is the base of ``WorldModel`` (UniZero) and ``MuZeroModel`` (MuZero w/ SSL). It builds,
 from the suite, the parts that do not depend on how latents move through time:
 
-* the representation network h (``representation``): the conv encoder of frames [3, 64, 64] for
-  discrete suites, the per-task ``VectorEncoder`` of padded observation vectors for DMControl;
-  both end in the same latent normalization (SimNorm);
+* the representation network h (``model/representation.py``'s ``build_representation``): the conv
+  encoder of frames [3, 64, 64], the plane encoder of MinAtar's [C, 10, 10] planes, the per-task
+  ``VectorEncoder`` of padded observation vectors for DMControl; all end in the same latent
+  normalization (SimNorm);
 * the action input: an embedding table of discrete actions, or the per-task ``ActionEmbedding``
   of padded continuous actions;
 * the per-task decision head (policy and value), and the value/reward support.
@@ -19,11 +20,11 @@ import torch
 from torch import Tensor, nn
 
 from unizero_mt.config import HeadSharing, ModelConfig
-from unizero_mt.model.encoder import FRAME_SHAPE, Encoder
 from unizero_mt.model.gaussian_policy import Gaussian, GaussianDecisionHead
 from unizero_mt.model.heads import DecisionHead, TaskGroups
 from unizero_mt.model.latent_norm import LatentNormLayer
-from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims, VectorEncoder
+from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims
+from unizero_mt.model.representation import ObsKind, ObsSpec, build_representation
 from unizero_mt.model.support import Support
 
 Policy = Tensor | Gaussian  # logits [.., A] (discrete) or a tanh-Gaussian over the padded action [.., A]
@@ -34,17 +35,12 @@ def latent_norm(cfg: ModelConfig) -> LatentNormLayer:
     return LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
 
 
-def representation(cfg: ModelConfig, dims: TaskDims | None) -> nn.Module:
-    """The representation network h of a suite: frames -> latent (``dims`` None), or padded vectors -> latent."""
-    if dims is None:
-        return Encoder(cfg)
-    return VectorEncoder(dims, cfg.head_hidden, cfg.latent_dim, latent_norm(cfg))
-
-
 class TaskModel(nn.Module):
-    def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, dims: TaskDims | None = None):
+    def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, dims: TaskDims | None = None,
+                 obs: ObsSpec | None = None):
         """``dims``: the observation and action sizes of continuous-action vector tasks (then ``num_actions``
-        must be ``dims.action_size``); None for discrete actions on frames."""
+        must be ``dims.action_size``); None for discrete actions. ``obs``: the suite's observations (default:
+        frames, or the vectors of ``dims``)."""
         super().__init__()
         if dims is not None and (dims.num_tasks != num_tasks or dims.action_size != num_actions):
             raise ValueError(f"TaskDims of {dims.num_tasks} tasks x {dims.action_size} action dims for a model of "
@@ -54,11 +50,14 @@ class TaskModel(nn.Module):
         self.num_actions = num_actions  # discrete: actions; continuous: the padded action size A
         self.latent_dim = cfg.latent_dim
         self.continuous = dims is not None
-        self.obs_shape: tuple[int, ...] = FRAME_SHAPE if dims is None else (dims.obs_size,)
+        self.obs = obs or (ObsSpec.frames() if dims is None else ObsSpec.vectors(dims))
+        if (self.obs.kind is ObsKind.vectors) != self.continuous:
+            raise ValueError(f"{self.obs.kind.value} observations with {'continuous' if dims else 'discrete'} actions")
+        self.obs_shape: tuple[int, ...] = self.obs.shape
         self.num_head_sets = num_tasks if HeadSharing(cfg.heads) is HeadSharing.per_task else 1
         self.support = Support(cfg.support_bins, cfg.support_eps)
         d = cfg.latent_dim
-        self.encoder = representation(cfg, dims)
+        self.encoder = build_representation(cfg, self.obs)
         self.action_embedding: nn.Module
         self.decision_head: nn.Module
         if dims is None:
@@ -88,15 +87,15 @@ class TaskModel(nn.Module):
     def encode(self, obs: Tensor, task_ids: Tensor | None = None, groups: TaskGroups | None = None) -> Tensor:
         """Observations -> normalized latents (float32), any leading dims after the batch dim.
 
-        Discrete suites: uint8 frames [N, *S, 3, 64, 64] -> [N, *S, D]. Continuous suites: padded float vectors
-        [B, *S, O] with ``task_ids`` [B] (and optionally their ``task_groups``) -> [B, *S, D].
+        uint8 frames [N, *S, 3, 64, 64], uint8 planes [B, *S, C, 10, 10] or padded float vectors [B, *S, O]
+        -> [B, *S, D]. Planes and vectors are masked per task: they need ``task_ids`` [B] (and, for vectors,
+        optionally their ``task_groups``).
         """
-        if self.continuous:
-            if task_ids is None:
-                raise ValueError("a continuous-action model encodes observation vectors per task: pass task_ids")
-            return self.encoder(obs.float(), task_ids, self.input_groups(task_ids, groups)).float()
-        lead = obs.shape[:-3]
-        return self.encoder(obs.reshape(-1, *obs.shape[-3:])).float().view(*lead, -1)
+        if self.obs.per_task and task_ids is None:
+            raise ValueError(f"{self.obs.kind.value} are encoded per task: pass task_ids")
+        if self.obs.kind is ObsKind.vectors:
+            groups = self.input_groups(task_ids, groups)
+        return self.encoder(obs, task_ids, groups).float()
 
     def embed_actions(self, actions: Tensor, task_ids: Tensor | None = None,
                       groups: TaskGroups | None = None) -> Tensor:

@@ -11,8 +11,8 @@ head reads the action tokens (next latent z_{t+1} and reward r_t given z<=t, a<=
 
 Two kinds of task suites share this class (a suite is one kind, ``registry.check_games``):
 
-* discrete actions on frames (Atari, MinAtar): the conv encoder, an action embedding table and
-  policy logits over the padded action set;
+* discrete actions on frames (Atari) or MinAtar's [C, 10, 10] planes: the suite's encoder
+  (``model/representation.py``), an action embedding table and policy logits over the padded action set;
 * continuous actions on observation vectors (DMControl), when built with ``TaskDims``: a per-task
   MLP from the zero-padded observation [O] into the same SimNorm latent (``VectorEncoder``), a
   per-task linear embedding of the padded action [A] with its mask (``ActionEmbedding``), and the
@@ -33,8 +33,10 @@ from unizero_mt.config import ModelConfig
 from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.heads import DynamicsHead, TaskGroups
 from unizero_mt.model.padded_inputs import TaskDims
+from unizero_mt.model.representation import ObsSpec
 from unizero_mt.model.task_model import Policy, TaskModel, latent_norm
 from unizero_mt.model.transformer import Transformer
+from unizero_mt.profiling import StageTimer, stage
 
 __all__ = ["ContinuousWorldModelOutput", "Policy", "WorldModel", "WorldModelOutput"]
 
@@ -57,15 +59,17 @@ class ContinuousWorldModelOutput(WorldModelOutput):
 
 class WorldModel(TaskModel):
     def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, horizon: int,
-                 dims: TaskDims | None = None):
+                 dims: TaskDims | None = None, obs: ObsSpec | None = None):
         """``dims``: the observation and action sizes of continuous-action vector tasks (then ``num_actions``
-        must be ``dims.action_size``); None for discrete actions on frames."""
-        super().__init__(cfg, num_tasks, num_actions, dims)
+        must be ``dims.action_size``); None for discrete actions. ``obs``: the suite's observations (default:
+        frames, or the vectors of ``dims``)."""
+        super().__init__(cfg, num_tasks, num_actions, dims, obs)
         self.horizon = horizon
         d = cfg.latent_dim
         # Attention window: the H steps of a training sequence, so no token ever sees more.
         self.transformer = Transformer(d, cfg.nlayer, cfg.nhead, cfg.dropout, window_steps=horizon)
         self.dynamics_head = DynamicsHead(self.num_head_sets, d, cfg.head_hidden, cfg.support_bins, latent_norm(cfg))
+        self.timer: StageTimer | None = None  # benchmarks install one: encoder, transformer, heads of a forward
 
     def _interleave(self, latents: Tensor, actions: Tensor, task_ids: Tensor | None = None,
                     groups: TaskGroups | None = None) -> Tensor:
@@ -76,13 +80,15 @@ class WorldModel(TaskModel):
 
     def forward(self, frames: Tensor, actions: Tensor, task_ids: Tensor,
                 groups: TaskGroups | None = None) -> WorldModelOutput:
-        """Training pass: observations (uint8 frames [B, L, 3, 64, 64], or padded vectors [B, L, O] for a
-        continuous suite), actions (long [B, L], or padded float [B, L, A]), task_ids long [B].
+        """Training pass: observations (uint8 frames [B, L, 3, 64, 64] or planes [B, L, C, 10, 10], or padded
+        vectors [B, L, O] for a continuous suite), actions (long [B, L], or padded float [B, L, A]), task_ids long [B].
 
         ``groups``: ``task_groups(task_ids)`` if the caller already has it.
         """
         groups = self.task_groups(task_ids) if groups is None else groups
-        return self.forward_latents(self.encode(frames, task_ids, groups), actions, task_ids, groups)  # [B, L, D]
+        with stage(self.timer, "encoder"):
+            latents = self.encode(frames, task_ids, groups)  # [B, L, D]
+        return self.forward_latents(latents, actions, task_ids, groups)
 
     def forward_latents(self, latents: Tensor, actions: Tensor, task_ids: Tensor,
                         groups: TaskGroups | None = None) -> WorldModelOutput:
@@ -92,13 +98,24 @@ class WorldModel(TaskModel):
         steps only, which is what a search path of that length computes (its tested reference).
         """
         groups = self.task_groups(task_ids) if groups is None else groups
-        x = self._interleave(latents, actions, task_ids, groups)  # [B, 2L, D]
-        h = self.transformer(x, torch.arange(x.shape[1], device=x.device))  # [B, 2L, D]
-        policy, value_logits = self.decide(h[:, 0::2], task_ids, groups)
-        next_latents, reward_logits = self.dynamics_head(h[:, 1::2], groups)
+        with stage(self.timer, "transformer"):
+            x = self._interleave(latents, actions, task_ids, groups)  # [B, 2L, D]
+            h = self.transformer(x, torch.arange(x.shape[1], device=x.device))  # [B, 2L, D]
+        with stage(self.timer, "heads"):
+            policy, value_logits = self.decide(h[:, 0::2], task_ids, groups)
+            next_latents, reward_logits = self.dynamics_head(h[:, 1::2], groups)
         if isinstance(policy, Gaussian):
             return ContinuousWorldModelOutput(latents, None, value_logits, reward_logits, next_latents, policy)
         return WorldModelOutput(latents, policy, value_logits, reward_logits, next_latents)
+
+    def forward_values(self, latents: Tensor, actions: Tensor, task_ids: Tensor,
+                       groups: TaskGroups | None = None) -> Tensor:
+        """Value logits [B, L, bins] of ``forward_latents`` alone (the learner's bootstrap values): the
+        dynamics head, whose outputs a bootstrap never reads, is not run."""
+        groups = self.task_groups(task_ids) if groups is None else groups
+        x = self._interleave(latents, actions, task_ids, groups)  # [B, 2L, D]
+        h = self.transformer(x, torch.arange(x.shape[1], device=x.device))  # [B, 2L, D]
+        return self.decide(h[:, 0::2], task_ids, groups)[1]
 
     def num_parameters(self) -> dict[str, int]:
         """Parameter counts: shared trunk (encoder + backbone with embeddings), per-task input adapters (the
