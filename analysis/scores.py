@@ -42,11 +42,21 @@ MAX_RETURN = Normalization("max_return", "max_normalized",
                            f"return / {DMC_MAX_RETURN:.0f} (DMControl raw returns, no human reference)")
 RANDOM = Normalization("random", "random_normalized", "random-normalized: (score - random) / |random|")
 NORMALIZATIONS: dict[str, Normalization] = {n.column: n for n in (HUMAN, MAX_RETURN, RANDOM)}
+# dm_control's own "domain-task" spelling (``cartpole-swingup``, as TD-MPC2's and DreamerV3's score tables write
+# it) of each DMControl task the registry names domain_task.
+ALIASES: dict[str, str] = {info.ale_id: name for name, info in GAMES.items() if info.kind == "dmc"}
+
+
+def canonical_game(game: str) -> str:
+    """The registry's name of ``game``: a DMControl ``domain-task`` alias becomes ``domain_task``."""
+    return ALIASES.get(game, game)
 
 
 def normalization_for(games: Sequence[str]) -> Normalization | None:
     """HUMAN where every game has a human reference, MAX_RETURN where every game is a DMControl task,
-    None otherwise (a mix, or MinAtar); an unknown game is a ValueError naming it."""
+    None otherwise (a mix, or MinAtar); an unknown game is a ValueError naming it. DMControl names may be
+    written ``domain-task`` (``ALIASES``)."""
+    games = [canonical_game(g) for g in games]
     unknown = sorted(set(games) - set(GAMES))
     if unknown:
         raise ValueError(f"unknown game(s) {', '.join(map(str, unknown))}; known: {', '.join(GAMES)}")
@@ -217,6 +227,7 @@ def summarize_csv(path: str | Path, score_columns: Sequence[str] | None = None,
     df = pd.read_csv(path)
     if game_column not in df.columns:
         raise ValueError(f"{path}: no {game_column!r} column (columns: {', '.join(df.columns)})")
+    df[game_column] = df[game_column].map(canonical_game)  # rows come out under the registry's names
     if score_columns is None:
         skip = {game_column, *REFERENCE_COLUMNS}
         score_columns = [c for c in df.columns

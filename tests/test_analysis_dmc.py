@@ -47,3 +47,18 @@ def test_dmc_suite_scores_return_over_1000(tmp_path: Path, capsys: pytest.Captur
     printed = capsys.readouterr().out
     assert printed.count("score: max_normalized (return / 1000") == 2
     assert (pd.read_csv(out / "scaling.csv")["score"] == "max_normalized").all()
+
+
+def test_dmc_tables_may_name_tasks_domain_dash_task(tmp_path: Path) -> None:
+    """TD-MPC2's and DreamerV3's tables write dm_control's names (cartpole-swingup): aliases of the registry's."""
+    path = tmp_path / "tdmpc2.csv"
+    pd.DataFrame({"game": ["cartpole-swingup", "reacher-easy", "ball_in_cup-catch", "cartpole_swingup"],
+                  "theirs": [860.0, 980.0, 980.0, 840.0]}).to_csv(path, index=False)
+    per_game, agg = scores.summarize_csv(path, reps=20)
+    assert per_game["theirs"].to_dict() == pytest.approx({"cartpole_swingup": 0.85, "reacher_easy": 0.98,
+                                                          "ball_in_cup_catch": 0.98})
+    assert set(agg["normalization"]) == {"max_return"}
+    assert scores.normalization_for(["cartpole-swingup", "walker-walk"]) is scores.MAX_RETURN
+    assert scores.canonical_game("hopper-hop") == "hopper_hop" and scores.canonical_game("Pong") == "Pong"
+    with pytest.raises(ValueError, match="cartpole-swingdown"):
+        scores.normalization_for(["cartpole-swingdown"])

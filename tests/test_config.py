@@ -67,6 +67,9 @@ def test_single_task_preset_trains_on_batch_64_unless_overridden():
     ("train.keep_checkpoints=0", "train.keep_checkpoints"),
     ("train.overwrite=true", "train.overwrite"),  # only with train.resume=false
     ("logging.progress_interval_s=-1", "logging.progress_interval_s"),
+    ("train.reanalyze_freq=0.3", "train.reanalyze_freq"),  # not 1/n: no whole number of phases between
+    ("train.reanalyze_freq=2", "train.reanalyze_freq"),
+    ("train.reanalyze_interval=2000", "train.reanalyze_interval"),  # the old key, in updates: gone
 ])
 def test_bad_config_fails_fast_naming_the_key(override, key, capsys):
     """The entry point's pre-flight check, in process (the subprocess test below covers the real CLI)."""
@@ -91,3 +94,23 @@ def test_search_discount_follows_train_discount():
     from unizero_mt.hydra_app import compose
 
     assert compose(["train.discount=0.99"]).search.discount == 0.99
+
+
+def test_dmc_task_files_resolve_to_the_papers_dmc_loss_weights_and_no_reanalyze():
+    """The paper's table: reward, policy and value coefficients 0.1 and buffer reanalyze 0 on DMC; Atari keeps 1, 1,
+    0.5 and 1/50."""
+    from unizero_mt.hydra_app import compose
+
+    def protocol(cfg):
+        t = cfg.train
+        return t.reward_coef, t.policy_coef, t.value_coef, t.reanalyze_freq, t.env_steps
+
+    dmc = (0.1, 0.1, 0.1, 0.0, 500_000)
+    assert protocol(compose(["tasks=cartpole_swingup", "model=single"])) == dmc
+    assert protocol(compose(["tasks=dmc18"])) == dmc
+    assert protocol(compose(["+experiment=dmc_cpu"]))[:4] == dmc[:4]
+    assert protocol(compose(["tasks=atari8"])) == (1.0, 1.0, 0.5, 1 / 50, 400_000)
+    assert protocol(compose(["tasks=pong", "model=single"])) == (1.0, 1.0, 0.5, 1 / 50, 400_000)
+    assert protocol(compose(["tasks=minatar2"]))[:4] == (1.0, 1.0, 0.5, 1 / 50)
+    override = compose(["tasks=dmc3", "train.value_coef=0.25", "train.reanalyze_freq=0.02"])
+    assert protocol(override)[2:4] == (0.25, 0.02)  # the command line still wins

@@ -14,7 +14,7 @@ pytest.importorskip("dm_control")
 TINY = ["+experiment=smoke", "train.warmup_env_steps=8", "train.collect_steps_per_iter=4", "eval.episodes=1",
         "eval.max_episode_steps=4", "train.replay_ratio=0.25", "train.task_batch_size=2", "train.horizon=6",
         "train.td_steps=2", "search.infer_context=2", "search.num_sampled_actions=4", "logging.progress_interval_s=0",
-        "train.reanalyze_interval=2", "train.reanalyze_batch_size=1"]
+        "train.reanalyze_freq=1", "train.reanalyze_batch_size=1"]
 
 
 def train(run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:

@@ -96,18 +96,17 @@ def test_reanalyze_is_deterministic_given_the_seeds():
     np.testing.assert_array_equal(results[0], results[1])
 
 
-def test_learner_reanalyzes_once_per_interval_with_the_target_model(monkeypatch):
+def test_learner_reanalyzes_after_every_nth_collect_phase_with_the_target_model(monkeypatch):
     cfg, model, learner = make()
-    cfg.train.reanalyze_interval = 4
+    cfg.train.reanalyze_freq = 1 / 3  # the paper's 1/50 at a test's scale: after phases 3, 6, ...
     calls = []
     monkeypatch.setattr("unizero_mt.learn.learner.reanalyze_buffer", lambda m, *a: calls.append(m) or 7)
-    done = []
-    for updates in (0, 3, 4, 5, 7, 9, 12):
-        learner.updates = updates
-        done.append(learner.maybe_reanalyze([], np.random.default_rng(0), torch.Generator()))
-    assert done == [0, 0, 7, 0, 0, 7, 7] and all(m is learner.target for m in calls)
-    learner.load_state_dict({**learner.state_dict(), "updates": 13})
-    assert learner.maybe_reanalyze([], np.random.default_rng(0), torch.Generator()) == 0
-    cfg.train.reanalyze_interval = 0
-    learner.updates = 100
-    assert learner.maybe_reanalyze([], np.random.default_rng(0), torch.Generator()) == 0
+    done = [learner.maybe_reanalyze([], np.random.default_rng(0), torch.Generator()) for _ in range(7)]
+    assert done == [0, 0, 7, 0, 0, 7, 0] and len(calls) == 2 and all(m is learner.target for m in calls)
+    resumed = make()[2]
+    resumed.train_cfg.reanalyze_freq = 1 / 3
+    monkeypatch.setattr("unizero_mt.learn.learner.reanalyze_buffer", lambda m, *a: 7)
+    resumed.load_state_dict(learner.state_dict())  # 7 phases done: the next reanalysis follows phase 9
+    assert [resumed.maybe_reanalyze([], np.random.default_rng(0), torch.Generator()) for _ in range(3)] == [0, 7, 0]
+    cfg.train.reanalyze_freq = 0
+    assert all(learner.maybe_reanalyze([], np.random.default_rng(0), torch.Generator()) == 0 for _ in range(60))

@@ -138,8 +138,11 @@ class TrainConfig:
     adam_beta2: float = 0.95
     grad_clip: float = 5.0
     replay_ratio: float = 0.25  # updates per env step of each task (400k steps per task -> 100k updates)
-    # Buffer reanalyze (learn/reanalyze.py), the paper's "buffer reanalyze frequency 1/50" as LightZero runs it:
-    reanalyze_interval: int = 2000  # updates between reanalyses (50 collect iterations of 40 updates); 0: off
+    # Buffer reanalyze (learn/reanalyze.py). The paper's "buffer reanalyze frequency" (1/50 Atari, 0 DMC) counts
+    # reanalyses per collect phase, as LightZero's buffer_reanalyze_freq: one phase is collect_steps_per_iter
+    # batched env steps and the updates they owe, so 1/50 is one reanalysis after every 50th phase. A phase here
+    # (400 steps x 8 envs = 3,200 env steps per task, 800 updates) is 20x LightZero Atari's (160 env steps).
+    reanalyze_freq: float = 1 / 50  # reanalyses per collect phase: 0 (off) or 1/n for a whole n
     reanalyze_batch_size: int = 160  # windows of H steps re-searched per task each time
     reanalyze_partition: float = 0.75  # drawn from this oldest fraction of each env slot's stored rows
     target: TargetUpdate = TargetUpdate.soft
@@ -246,13 +249,17 @@ def validate(cfg: Any) -> None:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
     for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha",
                 "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
-                "train.reanalyze_interval", "train.reward_coef", "train.policy_coef", "train.value_coef",
+                "train.reward_coef", "train.policy_coef", "train.value_coef",
                 "train.entropy_coef", "logging.progress_interval_s"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     for key in ("train.adam_beta1", "train.adam_beta2"):
         if not 0 <= _get(cfg, key) < 1:
             raise ConfigError(key, f"must be in [0, 1), got {_get(cfg, key)}")
+    freq = cfg.train.reanalyze_freq
+    if freq != 0 and not (0 < freq <= 1 and abs(round(1 / freq) * freq - 1) < 1e-9):
+        raise ConfigError("train.reanalyze_freq", f"reanalyses per collect phase must be 0 (off) or 1/n for a whole "
+                          f"n (one reanalysis every n phases), got {freq}")
     if cfg.env.dmc_episode_frames % cfg.env.dmc_action_repeat:
         raise ConfigError("env.dmc_episode_frames", f"{cfg.env.dmc_episode_frames} is not a whole number of agent "
                           f"steps of env.dmc_action_repeat={cfg.env.dmc_action_repeat} frames")

@@ -91,7 +91,7 @@ class Learner:
         self.updates = 0  # optimizer steps taken
         self.skipped = 0  # non-finite updates, all told
         self.skipped_in_a_row = 0  # since the last finite one: the divergence test
-        self.reanalyzed = 0  # reanalyses due so far: updates // train.reanalyze_interval, once done
+        self.phases = 0  # collect phases so far (calls of maybe_reanalyze): the reanalyze schedule
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
         self.timer: StageTimer | None = None  # benchmarks install one to split an update's time
 
@@ -168,12 +168,12 @@ class Learner:
 
     def maybe_reanalyze(self, replays: list[TaskReplay], rng: np.random.Generator,
                         generator: torch.Generator) -> int:
-        """Buffer reanalyze with the target model once every ``train.reanalyze_interval`` updates (call
-        once per collect phase); returns the policy rows written back (0 when none was due)."""
-        interval = self.train_cfg.reanalyze_interval
-        if interval == 0 or self.updates // interval == self.reanalyzed:
+        """Call once per collect phase, after its updates: buffer reanalyze with the target model after
+        every 1 / ``train.reanalyze_freq``-th phase; returns the policy rows written back (0 when none was due)."""
+        self.phases += 1
+        freq = self.train_cfg.reanalyze_freq
+        if freq == 0 or self.phases % round(1 / freq):
             return 0
-        self.reanalyzed = self.updates // interval
         with stage(self.timer, "reanalyze"), self._autocast():
             return reanalyze_buffer(self.target, replays, self.legal, self.cfg, rng, generator)
 
@@ -189,7 +189,8 @@ class Learner:
 
     def state_dict(self) -> dict:
         return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "updates": self.updates, "skipped": self.skipped, "skipped_in_a_row": self.skipped_in_a_row}
+                "updates": self.updates, "skipped": self.skipped, "skipped_in_a_row": self.skipped_in_a_row,
+                "phases": self.phases}
 
     def load_state_dict(self, state: dict) -> None:
         self.target.load_state_dict(state["target"])
@@ -197,8 +198,7 @@ class Learner:
         self.updates = state["updates"]
         self.skipped = state["skipped"]
         self.skipped_in_a_row = state.get("skipped_in_a_row", 0)
-        interval = self.train_cfg.reanalyze_interval
-        self.reanalyzed = self.updates // interval if interval else 0  # a checkpoint follows a phase's reanalyze
+        self.phases = state["phases"]  # a checkpoint follows a phase's reanalyze
 
 
 def updates_due(env_steps_per_task: int, warmup: int, replay_ratio: float, done: int) -> int:
