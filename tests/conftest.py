@@ -8,9 +8,12 @@ import pytest
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 os.environ.setdefault("WANDB_MODE", "disabled")
-os.environ.setdefault("MUJOCO_GL", "egl")  # dm_control without a display
 
 import torch  # noqa: E402
+
+from unizero_mt.tasks.dmc import use_no_gl  # noqa: E402
+
+use_no_gl()  # before any test imports dm_control: no GL at all (EGL crashes beside triton)
 
 torch.set_num_threads(1)
 

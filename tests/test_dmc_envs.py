@@ -1,5 +1,6 @@
 """Real dm_control suite tasks behind the batched env interface (skipped without the `dmc` extra)."""
 import dataclasses
+import os
 import re
 from pathlib import Path
 
@@ -136,3 +137,43 @@ def test_dmc_suites_compose():
     assert compose(["tasks=dmc18"]).tasks.games == SUITES["dmc18"]
     single = compose(["tasks=cartpole_swingup", "model=single"])
     assert single.tasks.games == ["cartpole_swingup"] and single.model.nlayer == 2
+
+
+# A DMC env from the project's factory, then what torch.compile and the benches load (triton, under a CUDA build).
+AFTER_DMC_IMPORT_TRITON = """
+import importlib.util
+import numpy as np
+from unizero_mt.config import EnvConfig
+from unizero_mt.tasks.factory import make_envs
+envs = make_envs("cartpole_swingup", 2, EnvConfig(), full_action_space=False, training=True, seed=0)
+envs.reset()
+envs.step(np.zeros((2, 1), np.float32))
+import torch.utils.flop_counter
+if importlib.util.find_spec("triton") is not None:
+    import triton
+import os
+print("MUJOCO_GL", os.environ["MUJOCO_GL"])
+"""
+
+
+def test_dmc_then_triton_in_one_process_does_not_crash():
+    """MUJOCO_GL=egl and then triton segfaults (CUDA builds of torch): the envs select no GL, replacing egl."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", AFTER_DMC_IMPORT_TRITON], capture_output=True, text=True,
+                         timeout=180, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    assert out.stdout.split()[-1] == "disable" and "MUJOCO_GL=egl replaced by disable" in out.stderr
+
+
+@pytest.mark.parametrize("user_gl, chosen", [(None, "disable"), ("EGL", "disable"), ("osmesa", "osmesa"),
+                                             ("glfw", "glfw"), ("disable", "disable")])
+def test_no_gl_backend_unless_the_user_chose_one_other_than_egl(user_gl, chosen, monkeypatch):
+    from unizero_mt.tasks.dmc import use_no_gl
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    if user_gl is not None:
+        monkeypatch.setenv("MUJOCO_GL", user_gl)
+    use_no_gl()
+    assert os.environ["MUJOCO_GL"] == chosen

@@ -150,6 +150,26 @@ def test_case4_a_never_finite_loss_ends_the_run_as_diverged(tmp_path):
     assert phases["skipped_updates"].sum() - (phases["update"].iloc[-1] - 1) >= 10
 
 
+def test_case4_a_short_run_that_ends_skipping_updates_is_diverged_not_done(tmp_path):
+    """Fewer updates than train.max_skipped_updates: the in-a-row rule cannot fire, the end-of-run rule does."""
+    run = tmp_path / "run"
+    out = train(run, "train.lr=1e6")  # 10 updates owed; the first one makes every later loss non-finite
+    assert out.returncode == 3, out.stderr[-3000:]
+    assert "diverged: the run ended inside a streak of 9 skipped (non-finite) updates" in out.stderr
+    info = read_json(run / "run.json")
+    assert info["status"] == "diverged" and info["updates"] == 1 and info["env_steps"] == {"Pong": 40, "Boxing": 40}
+
+
+def test_divergence_at_the_end_of_a_run():
+    from unizero_mt.train import divergence_at_end
+
+    assert divergence_at_end(100, 0, 0, 0.5) is None and divergence_at_end(0, 0, 0, 0.5) is None
+    assert divergence_at_end(70, 30, 0, 0.5) is None and divergence_at_end(50, 50, 0, 0.5) is None  # not most
+    assert "streak of 1 skipped" in divergence_at_end(99, 1, 1, 0.5)  # the last update was skipped
+    assert "51 of its 100 updates were skipped" in divergence_at_end(49, 51, 0, 0.5)
+    assert divergence_at_end(49, 51, 0, 0.6) is None  # train.max_skipped_fraction
+
+
 def test_case5_a_replay_that_cannot_fit_in_ram_is_refused_with_the_numbers(finished, tmp_path):
     from unizero_mt.data.replay import replay_nbytes
     from unizero_mt.run_setup import available_ram

@@ -168,3 +168,69 @@ def test_session_size_and_sample_count_are_checked():
     cfg.search.num_sampled_actions = 0
     with pytest.raises(ConfigError, match="search.num_sampled_actions"):
         validate(cfg)
+
+
+def test_equal_samples_merge_into_one_action_with_the_empirical_prior():
+    """Sampled MuZero's beta_hat: an action drawn twice of K = 4 has prior 2/4; its second copy is merged away."""
+    from unizero_mt.search.sampled import merge_duplicates
+
+    a, b, c = [0.5, -0.25], [0.5, 0.25], [1.0, 1.0]
+    actions = torch.tensor([[a, b, a, c], [c, c, c, c], [a, b, c, [0.0, 0.0]]])  # [R=3, K=4, A=2]
+    prior, merged = merge_duplicates(actions, torch.float64)
+    torch.testing.assert_close(prior, torch.tensor([[0.5, 0.25, 0.0, 0.25], [1.0, 0, 0, 0], [0.25] * 4],
+                                                   dtype=torch.float64))
+    assert merged.tolist() == [[False, False, True, False], [False, True, True, True], [False] * 4]
+
+
+class SaturatedSession(ScriptedSession):
+    """Every node's policy has mean 50 on its dims: tanh rounds every sample to exactly 1, K equal actions."""
+
+    def policy(self, node: int, std: float) -> Gaussian:
+        return Gaussian(50.0 * self.mask.to(torch.float64), torch.ones(self.mask.shape, dtype=torch.float64),
+                        self.mask)
+
+    def root(self, std=0.5) -> SampledNodeEval:
+        return SampledNodeEval(torch.zeros(self.mask.shape[0], dtype=torch.float64), self.policy(0, std),
+                               self.values[:, 0])
+
+    def expand(self, parent, action, node):
+        self.calls.append((parent.tolist(), action.clone()))
+        k = len(self.calls)
+        return SampledNodeEval(self.rewards[:, k], self.policy(k, self.node_std), self.values[:, k])
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_a_collapsed_node_is_one_child_not_k(noise):
+    """All K samples equal: one child with prior 1 takes every visit, and each simulation goes one level deeper."""
+    sims, k = 6, 5
+    session = SaturatedSession([[0.1] * (sims + 1)] * 2, [[0.0] * (sims + 1)] * 2, MASK, sims)
+    out = run_sampled_search(session, session.root(), cfg_for(sims, k), add_noise=noise, greedy=False,
+                             generator=torch.Generator().manual_seed(0))
+    assert (out.root_actions[MASK[:, None].expand(2, k, 3)] == 1.0).all()  # the collapse this guards against
+    assert out.visit_counts.tolist() == [[sims, 0, 0, 0, 0]] * 2
+    torch.testing.assert_close(out.prior, torch.tensor([[1.0, 0, 0, 0, 0]] * 2, dtype=torch.float64))
+    assert out.policy.tolist() == [[1.0, 0, 0, 0, 0]] * 2 and out.slot.tolist() == [0, 0]
+    assert out.leaf_depth.tolist() == [list(range(1, sims + 1))] * 2  # a chain: no slot spent on a copy
+    assert [parent for parent, _ in session.calls] == [[n, n] for n in range(sims)]
+
+
+def test_the_log_std_floor_keeps_the_k_samples_of_a_narrow_policy_apart():
+    """A head asking for log-std -20 (LightZero's floor, std 2e-9) gets model.policy_log_std_min = -5: distinct samples."""
+    from unizero_mt.model.gaussian_policy import GaussianDecisionHead
+    from unizero_mt.model.heads import TaskGroups
+    from unizero_mt.search.sampled import merge_duplicates
+
+    mask = prefix_masks([1, 2])
+    task_ids = torch.tensor([0, 1])
+    head = GaussianDecisionHead(2, 8, 16, mask, 11, log_std_min=-5.0)
+    with torch.no_grad():
+        head.policy.fc2.bias[:, 2:] = -20.0  # log-std -20 on every dim; the mean stays 0.9
+        head.policy.fc2.bias[:, :2] = 0.9
+    policy, _ = head(torch.zeros(2, 8), task_ids, TaskGroups(task_ids, 2))
+    torch.testing.assert_close(policy.std[mask], torch.full((3,), math.exp(-5.0)))
+    samples = policy.sample(20, torch.Generator().manual_seed(0))  # [R, 20, A] float32
+    assert not merge_duplicates(samples, torch.float64)[1].any()
+    narrow = Gaussian(policy.mean, torch.where(mask, math.exp(-20.0), 1.0), mask)  # the old floor
+    assert merge_duplicates(narrow.sample(20, torch.Generator().manual_seed(0)), torch.float64)[1][:, 1:].all()
+    with pytest.raises(ValueError, match="log_std_min"):
+        GaussianDecisionHead(2, 8, 16, mask, 11, log_std_min=3.0)

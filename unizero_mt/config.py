@@ -106,6 +106,9 @@ class ModelConfig:
     heads: HeadSharing = HeadSharing.per_task
     support_bins: int = 101  # value/reward categorical support (-50..50 after h(x))
     support_eps: float = 0.001
+    # Continuous actions' Gaussian log-std floor (model/gaussian_policy.py): LightZero's -20 lets a node's K samples
+    # collapse to one action; -5 keeps them apart (std >= 0.0067)
+    policy_log_std_min: float = -5.0
 
 
 @dataclass
@@ -166,6 +169,8 @@ class TrainConfig:
     resume: bool = True  # continue from the run folder's checkpoint; false there is an error unless overwrite
     overwrite: bool = False  # with resume=false: move the folder's run into overwritten/<time>/, start afresh
     max_skipped_updates: int = 100  # consecutive non-finite updates after which the run stops as diverged
+    # At its end a run is also diverged if its last update was skipped, or more than this fraction of its updates.
+    max_skipped_fraction: float = 0.5
     allow_oversubscribe: bool = False  # start even when replay + model need more RAM than is available
 
 
@@ -198,7 +203,7 @@ class Config:
 # since the checkpoint's model, tasks, replay and learning schedule were built from the saved values.
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
-                  "train.max_skipped_updates", "train.allow_oversubscribe", "env.num_threads", "eval", "logging")
+                  "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe", "env.num_threads", "eval", "logging")
 
 
 class ConfigError(ValueError):
@@ -224,6 +229,7 @@ _POSITIVE_INTS = {
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
                     "model.simnorm_temperature", "model.support_eps"}
 _UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
+                  "train.max_skipped_fraction",
                   "train.reanalyze_partition", "model.dropout"}
 
 
@@ -271,6 +277,8 @@ def validate(cfg: Any) -> None:
     if cfg.train.latent_loss == LatentLoss.group_kl and m.latent_norm not in (LatentNorm.simnorm, LatentNorm.softmax):
         raise ConfigError("train.latent_loss", f"group_kl compares distributions: it needs model.latent_norm "
                           f"simnorm or softmax, got {LatentNorm(m.latent_norm).value} (use mse or cosine)")
+    if not m.policy_log_std_min < 2.0:
+        raise ConfigError("model.policy_log_std_min", f"must be below the log-std ceiling 2, got {m.policy_log_std_min}")
     if m.support_bins % 2 == 0:
         raise ConfigError("model.support_bins", f"must be odd (symmetric around 0), got {m.support_bins}")
     if (m.latent_dim // m.nhead) % 2:

@@ -66,7 +66,20 @@ from unizero_mt.run_setup import build_model, code_version, legal_actions, memor
 
 
 class TrainingDiverged(RuntimeError):
-    """train.max_skipped_updates updates in a row had a non-finite loss or gradient."""
+    """Updates were skipped as non-finite: train.max_skipped_updates in a row, or at the end (``divergence_at_end``)."""
+
+
+def divergence_at_end(updates: int, skipped: int, skipped_in_a_row: int, max_fraction: float) -> str | None:
+    """Why a run that collected all its env steps diverged, or None: its last update was skipped (the run
+    ends inside a streak of skipped updates), or more than ``max_fraction`` of its updates were skipped.
+    A run shorter than train.max_skipped_updates updates never meets the in-a-row rule, so this one."""
+    attempted = updates + skipped
+    if skipped_in_a_row > 0:
+        return f"the run ended inside a streak of {skipped_in_a_row} skipped (non-finite) updates"
+    if attempted and skipped > max_fraction * attempted:
+        return (f"{skipped} of its {attempted} updates were skipped as non-finite, more than "
+                f"train.max_skipped_fraction={max_fraction}")
+    return None
 
 
 def _warn(message: str) -> None:
@@ -189,6 +202,11 @@ class Trainer:
         if not self.summary:  # resumed at the end: its final evaluation is in eval.csv, unless it was cut off
             logged = read_rows(self.folder.eval_file, s.env_steps)
             self.summary = eval_summary(logged) if logged else self.evaluate()
+        why = divergence_at_end(s.learner.updates, s.learner.skipped, s.learner.skipped_in_a_row,
+                                tc.max_skipped_fraction)
+        if why:
+            raise TrainingDiverged(f"{why}; {s.learner.updates} updates applied in {s.env_steps} env steps/task. "
+                                   "Lower train.lr or check the inputs")
         self.finish()
         return self.summary
 

@@ -198,7 +198,7 @@ class Learner:
         self.updates = state["updates"]
         self.skipped = state["skipped"]
         self.skipped_in_a_row = state.get("skipped_in_a_row", 0)
-        self.phases = state["phases"]  # a checkpoint follows a phase's reanalyze
+        self.phases = state.get("phases", 0)  # a checkpoint follows a phase's reanalyze; older ones did not count
 
 
 def updates_due(env_steps_per_task: int, warmup: int, replay_ratio: float, done: int) -> int:

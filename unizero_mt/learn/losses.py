@@ -115,8 +115,9 @@ def sampled_policy_loss(policy: Gaussian, root_actions: torch.Tensor, target: to
     policy [..., A], root_actions [..., K, A], target [..., K] (the root's normalized visit counts). The paper's
     appendix writes it as KL(pi_hat_beta || pi_theta) up to a constant. The sampled-policy-iteration correction
     is in the search: the samples come from beta = pi, so PUCT scores them with the prior (beta_hat / beta) * pi
-    = beta_hat, 1/K each (``search.sampled.uniform_prior``); their visit distribution is then an improvement of
-    pi on the samples' support, and this cross-entropy projects pi_theta onto it, as in Sampled MuZero.
+    = beta_hat, 1/K per distinct sample (``search.sampled.merge_duplicates``); their visit distribution is then
+    an improvement of pi on the samples' support, and this cross-entropy projects pi_theta onto it, as in
+    Sampled MuZero.
     """
     return policy.cross_entropy(root_actions, target)
 

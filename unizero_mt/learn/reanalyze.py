@@ -3,9 +3,10 @@
 LightZero's UniZero (``buffer_reanalyze_freq=1/50`` for Atari, ``reanalyze_batch_size=160``,
 ``reanalyze_partition=0.75``) re-searches, every 50 collect iterations, 160 sequences of H steps
 drawn from the oldest 75% of the buffer, with the target model and the collection's root
-Dirichlet noise, and overwrites the stored visit distributions. Here: every
-``train.reanalyze_interval`` updates (2000 = 50 LightZero iterations of 160 env steps at replay
-ratio 0.25), ``train.reanalyze_batch_size`` non-overlapping windows per task from the oldest
+Dirichlet noise, and overwrites the stored visit distributions. Here: after every
+1 / ``train.reanalyze_freq``-th collect phase (the same count: 1/50 is after every 50th phase; a
+phase here is ``train.collect_steps_per_iter`` batched steps, LightZero Atari's is 160 env steps
+per task), ``train.reanalyze_batch_size`` non-overlapping windows per task from the oldest
 ``train.reanalyze_partition`` of each env slot's rows, drawn uniformly (LightZero prefers game
 segments reanalyzed fewer times). Each step's root attends, as while collecting, to the
 previous ``search.infer_context`` steps of its own episode, read from the replay and encoded

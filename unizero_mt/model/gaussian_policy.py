@@ -2,8 +2,12 @@
 
 As the paper's implementation (LightZero's sampled UniZero, with DI-engine's ``ReparameterizationHead``,
 ``sigma_type='conditioned'``, ``bound_type=None``): per action dim the head gives an unbounded mean
-mu and a log-std clamped to [``LOG_STD_MIN``, ``LOG_STD_MAX``]; an action is tanh(mu + std * eps), in
-(-1, 1). Log-probabilities are of the squashed distribution (the Gaussian's, minus the tanh
+mu and a log-std clamped to [``model.policy_log_std_min``, ``LOG_STD_MAX``]; an action is
+tanh(mu + std * eps), in (-1, 1). The floor is -5 (std 0.0067, under 1% of the action range), not
+LightZero's -20 (std 2e-9): at -20 the K = 20 float32 samples of a node are all one action for any
+|mu| >= 1, which the search would count K times. At -5 a node has two equal samples in 0.1% of
+nodes at |mu| = 1 and 4.6% at |mu| = 3 (10,000 nodes each); farther out tanh itself rounds to +-1
+whatever the std, and the search merges equal samples (``search.sampled``). Log-probabilities are of the squashed distribution (the Gaussian's, minus the tanh
 Jacobian), taken at actions clamped to +-``ACTION_CLAMP`` as LightZero does before inverting tanh.
 The policy's last layer starts at zero, so an untrained head proposes N(0, 1) before the squash.
 
@@ -21,7 +25,7 @@ from torch.nn import functional as F
 
 from unizero_mt.model.heads import TaskGroups, TaskMLP
 
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+LOG_STD_MAX = 2.0
 ACTION_CLAMP = 0.999
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -71,9 +75,13 @@ class Gaussian:
 class GaussianDecisionHead(nn.Module):
     """At state tokens: a Gaussian policy over the padded action vector and value logits [.., bins]."""
 
-    def __init__(self, num_sets: int, dim: int, hidden: int, action_mask: Tensor, bins: int):
-        """``action_mask`` [T, A]: each task's action dims (``TaskDims.action_mask``)."""
+    def __init__(self, num_sets: int, dim: int, hidden: int, action_mask: Tensor, bins: int, log_std_min: float = -5.0):
+        """``action_mask`` [T, A]: each task's action dims (``TaskDims.action_mask``); ``log_std_min``: the
+        log-std floor (``model.policy_log_std_min``)."""
         super().__init__()
+        if not log_std_min < LOG_STD_MAX:
+            raise ValueError(f"log_std_min {log_std_min} must be below LOG_STD_MAX={LOG_STD_MAX}")
+        self.log_std_min = log_std_min
         self.action_size = action_mask.shape[1]
         self.register_buffer("action_mask", action_mask.clone(), persistent=False)  # [T, A]
         self.policy = TaskMLP(num_sets, dim, hidden, 2 * self.action_size, zero_init=True)
@@ -88,5 +96,5 @@ class GaussianDecisionHead(nn.Module):
         mask = mask.expand(*shape, self.action_size)
         mean, log_std = out.split(self.action_size, dim=-1)
         mean = torch.where(mask, mean, torch.zeros_like(mean))
-        std = torch.where(mask, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp(), torch.ones_like(log_std))
+        std = torch.where(mask, log_std.clamp(self.log_std_min, LOG_STD_MAX).exp(), torch.ones_like(log_std))
         return Gaussian(mean, std, mask), groups.unpack(self.value(x), shape).float()

@@ -92,7 +92,7 @@ class WorldModel(nn.Module):
             self.encoder = VectorEncoder(dims, cfg.head_hidden, d, latent_norm())
             self.action_embedding = ActionEmbedding(dims, d)
             self.decision_head = GaussianDecisionHead(self.num_head_sets, d, cfg.head_hidden, dims.action_mask,
-                                                      cfg.support_bins)
+                                                      cfg.support_bins, cfg.policy_log_std_min)
         # Attention window: the H steps of a training sequence, so no token ever sees more.
         self.transformer = Transformer(d, cfg.nlayer, cfg.nhead, cfg.dropout, window_steps=horizon)
         self.dynamics_head = DynamicsHead(self.num_head_sets, d, cfg.head_hidden, cfg.support_bins, latent_norm())

@@ -8,10 +8,14 @@ sampled action vectors kept on the search's device, and the session is handed th
 
 Prior. Sampled MuZero replaces the PUCT prior of a sampled action by (beta_hat / beta) * pi, with
 beta_hat the empirical distribution of the K samples. With beta = pi, as here, that is beta_hat:
-1/K per sample (continuous samples are distinct almost surely). This is the paper's "uniform
-policy" in PUCT (LightZero's ctree scores 1/K the same way). At the root, while collecting, the
-paper's Dirichlet(``dirichlet_alpha``) noise over the K samples is mixed in with weight
-``noise_weight``. (LightZero mixes the noise into the stored priors but its score reads 1/K, so
+1/K per distinct sample, the paper's "uniform policy" in PUCT (LightZero's ctree scores 1/K the
+same way). Samples are not always distinct: tanh rounds to exactly +-1 far from 0 in float32
+(the std is bounded below, so a narrow policy alone does not collapse them). Equal samples are one
+action: ``merge_duplicates`` gives the first of them the empirical prior (2/K for an action drawn
+twice) and makes the others unselectable (PUCT prior -inf, so score -inf: the exploration
+coefficient is positive), so they get no visits and no policy target. At the root, while
+collecting, the paper's Dirichlet(``dirichlet_alpha``) noise over the distinct samples is mixed in
+with weight ``noise_weight``. (LightZero mixes the noise into the stored priors but its score reads 1/K, so
 there the noise does not reach the selection; here it does.)
 
 Policy target. The root's normalized visit counts over its K samples, N(a_i) / sum_b N(a_b), and
@@ -87,15 +91,28 @@ class SampledSearchOutput:
     root_actions: Tensor  # [R, K, A] float, the root's sampled actions (the policy target's support)
     policy: Tensor  # [R, K] float, normalized root visit counts over root_actions (the policy target)
     visit_counts: Tensor  # [R, K] long
-    prior: Tensor  # [R, K] float, the root prior searched with (1/K, noised when collecting)
+    prior: Tensor  # [R, K] float, the root prior searched with (1/K per distinct sample, 0 on merged ones; noised
+    # when collecting)
     root_value: Tensor  # [R] float, visit-weighted mean of the root's child Q
     q_values: Tensor  # [R, K] float, root Q (unnormalized), 0 for unvisited samples
     leaf_depth: Tensor  # [R, sims] long, depth of the node each simulation created
 
 
-def uniform_prior(roots: int, num_samples: int, dtype: torch.dtype, device: torch.device) -> Tensor:
-    """Sampled MuZero's (beta_hat / beta) * pi over K samples of beta = pi: 1/K each [R, K]."""
-    return torch.full((roots, num_samples), 1.0 / num_samples, dtype=dtype, device=device)
+def merge_duplicates(actions: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """Sampled MuZero's (beta_hat / beta) * pi = beta_hat over K samples [R, K, A] of beta = pi, equal samples
+    merged: (prior [R, K], merged [R, K] bool). The first of each group of equal samples has its count / K,
+    the later ones (``merged``) 0; all distinct: 1/K each."""
+    k = actions.shape[-2]
+    same = (actions.unsqueeze(-2) == actions.unsqueeze(-3)).all(-1)  # [R, K, K]
+    earlier = torch.ones(k, k, dtype=torch.bool, device=actions.device).tril(-1)  # [i, j]: j < i
+    merged = (same & earlier).any(-1)
+    prior = torch.where(merged, 0.0, same.sum(-1).to(dtype) / k)
+    return prior, merged
+
+
+def _unselectable(prior: Tensor, merged: Tensor) -> Tensor:
+    """The prior the tree stores: -inf on merged slots, which PUCT then never picks."""
+    return prior.masked_fill(merged, -torch.inf)
 
 
 def run_sampled_search(session: SampledSearchSession, root: SampledNodeEval, cfg: SearchConfig, *, add_noise: bool,
@@ -118,20 +135,21 @@ def run_sampled_search(session: SampledSearchSession, root: SampledNodeEval, cfg
     table = SampledTable.empty(r, num_nodes, k, a, root.policy.mean.dtype, device)
     table.actions[:, 0] = root.policy.sample(k, generator)
 
-    prior = uniform_prior(r, k, dtype, device)
+    prior, merged = merge_duplicates(table.actions[:, 0], dtype)
     if add_noise:
-        noise = dirichlet_noise(torch.ones(r, k, dtype=torch.bool, device=device), cfg.dirichlet_alpha, generator)
+        noise = dirichlet_noise(~merged, cfg.dirichlet_alpha, generator)
         prior = (1.0 - cfg.noise_weight) * prior + cfg.noise_weight * noise.to(dtype)
-    tree: Tree = init_tree(prior, root.value.to(dtype), torch.ones(r, k, dtype=torch.bool, device=device), num_nodes)
+    tree: Tree = init_tree(_unselectable(prior, merged), root.value.to(dtype),
+                           torch.ones(r, k, dtype=torch.bool, device=device), num_nodes)
     tree.actions = table.slot_rows()
-    node_prior = uniform_prior(r, k, dtype, device)
     rows = torch.arange(r, device=device)
 
     def evaluate(sel: Selection, node: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         action = table.lookup(tree.actions[rows, sel.parent, sel.slot])  # [R, A]
         ev = session.expand(sel.parent, action, node)
-        table.actions[rows, node] = ev.policy.sample(k, generator)
-        return node_prior, ev.reward.to(dtype), ev.value.to(dtype)
+        samples = ev.policy.sample(k, generator)
+        table.actions[rows, node] = samples
+        return _unselectable(*merge_duplicates(samples, dtype)), ev.reward.to(dtype), ev.value.to(dtype)
 
     leaf_depth = simulate(tree, cfg, evaluate, interface.host_driven(device) if on_host is None else on_host)
     visits, q, policy, root_value = root_summary(tree)  # [R, K]

@@ -13,10 +13,16 @@ Actions are [N, action_dim] floats, clipped to the spec's [-1, 1] bounds.
 dm_control has no vector env; the N envs step in a Python loop inside ``recv`` (``python -m
 unizero_mt.bench dmc`` measures it). Each env is seeded once, ``seed + i``; its later
 episodes continue its random stream. Nothing downloads: the task models ship inside dm_control.
+
+The tasks render nothing, so MuJoCo needs no GL backend: ``use_no_gl`` sets ``MUJOCO_GL=disable``
+before dm_control is imported. ``egl`` is replaced too: with it, importing triton afterwards (what
+``torch.compile``, inductor and ``torch.utils.flop_counter`` do under a CUDA build of torch)
+crashes the process with SIGSEGV. Any other value a user sets (``osmesa``, ``glfw``) is kept.
 """
 from __future__ import annotations
 
 import os
+import sys
 
 import numpy as np
 
@@ -24,6 +30,23 @@ from unizero_mt.config import EnvConfig
 from unizero_mt.tasks.atari import EnvStep
 from unizero_mt.tasks.host_stepped import HostSteppedEnvs
 from unizero_mt.tasks.registry import DMC_TASKS
+
+
+def use_no_gl() -> None:
+    """Set ``MUJOCO_GL=disable`` unless the user chose a backend other than ``egl`` (see the module doc).
+
+    Call before dm_control or mujoco is imported: both read the variable at import.
+    """
+    chosen = os.environ.get("MUJOCO_GL")
+    if chosen is not None and chosen.strip().lower() != "egl":
+        return
+    if chosen is not None:
+        loaded = "mujoco" in sys.modules
+        print(f"warning: MUJOCO_GL={chosen} replaced by disable: DMControl tasks render nothing, and EGL next to "
+              "triton (torch.compile, a CUDA build of torch) crashes the process"
+              + ("; mujoco is already imported with EGL, so this process may still crash" if loaded else ""),
+              file=sys.stderr, flush=True)
+    os.environ["MUJOCO_GL"] = "disable"
 
 
 def flatten_observation(observation: dict[str, np.ndarray], keys: list[str], out: np.ndarray) -> None:
@@ -41,7 +64,7 @@ class DmcEnvs(HostSteppedEnvs):
     def __init__(self, game: str, num_envs: int, cfg: EnvConfig, *, seed: int):
         if game not in DMC_TASKS:
             raise ValueError(f"unknown DMControl task {game!r}; known: {', '.join(DMC_TASKS)}")
-        os.environ.setdefault("MUJOCO_GL", "egl")  # unset, dm_control's import reaches for a display (GLFW)
+        use_no_gl()
         from dm_control import suite
 
         spec = DMC_TASKS[game]
