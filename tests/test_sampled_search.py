@@ -215,7 +215,7 @@ def test_a_collapsed_node_is_one_child_not_k(noise):
 
 
 def test_the_log_std_floor_keeps_the_k_samples_of_a_narrow_policy_apart():
-    """A head asking for log-std -20 (LightZero's floor, std 2e-9) gets model.policy_log_std_min = -5: distinct samples."""
+    """A head asking for log-std -20 (LightZero's floor, std 2e-9) gets the floor -5: the K samples stay distinct."""
     from unizero_mt.model.gaussian_policy import GaussianDecisionHead
     from unizero_mt.model.heads import TaskGroups
     from unizero_mt.search.sampled import merge_duplicates

@@ -203,7 +203,8 @@ class Config:
 # since the checkpoint's model, tasks, replay and learning schedule were built from the saved values.
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
-                  "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe", "env.num_threads", "eval", "logging")
+                  "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe",
+                  "env.num_threads", "eval", "logging")
 
 
 class ConfigError(ValueError):
@@ -278,7 +279,8 @@ def validate(cfg: Any) -> None:
         raise ConfigError("train.latent_loss", f"group_kl compares distributions: it needs model.latent_norm "
                           f"simnorm or softmax, got {LatentNorm(m.latent_norm).value} (use mse or cosine)")
     if not m.policy_log_std_min < 2.0:
-        raise ConfigError("model.policy_log_std_min", f"must be below the log-std ceiling 2, got {m.policy_log_std_min}")
+        raise ConfigError("model.policy_log_std_min",
+                          f"must be below the log-std ceiling 2, got {m.policy_log_std_min}")
     if m.support_bins % 2 == 0:
         raise ConfigError("model.support_bins", f"must be odd (symmetric around 0), got {m.support_bins}")
     if (m.latent_dim // m.nhead) % 2:

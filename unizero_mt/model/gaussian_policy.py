@@ -7,9 +7,11 @@ tanh(mu + std * eps), in (-1, 1). The floor is -5 (std 0.0067, under 1% of the a
 LightZero's -20 (std 2e-9): at -20 the K = 20 float32 samples of a node are all one action for any
 |mu| >= 1, which the search would count K times. At -5 a node has two equal samples in 0.1% of
 nodes at |mu| = 1 and 4.6% at |mu| = 3 (10,000 nodes each); farther out tanh itself rounds to +-1
-whatever the std, and the search merges equal samples (``search.sampled``). Log-probabilities are of the squashed distribution (the Gaussian's, minus the tanh
-Jacobian), taken at actions clamped to +-``ACTION_CLAMP`` as LightZero does before inverting tanh.
-The policy's last layer starts at zero, so an untrained head proposes N(0, 1) before the squash.
+whatever the std, and the search merges equal samples (``search.sampled``).
+
+Log-probabilities are of the squashed distribution (the Gaussian's, minus the tanh Jacobian), taken
+at actions clamped to +-``ACTION_CLAMP`` as LightZero does before inverting tanh. The policy's
+last layer starts at zero, so an untrained head proposes N(0, 1) before the squash.
 
 Padded action dims (a task with fewer dims than the suite's largest) have mean 0 and std 1, are
 never sampled (the action is exactly 0 there) and add nothing to log-probabilities or entropies.
