@@ -139,6 +139,9 @@ class ModelConfig:
     support_eps: float = 0.001
     ssl_proj_dim: int = 1024  # MuZero's SSL projection width (LightZero's Atari MuZero), training only
     ssl_pred_dim: int = 512  # hidden width of its prediction head
+    # Continuous actions' Gaussian log-std floor (model/gaussian_policy.py): LightZero's -20 lets a node's K samples
+    # collapse to one action; -5 keeps them apart (std >= 0.0067)
+    policy_log_std_min: float = -5.0
 
 
 @dataclass
@@ -175,8 +178,11 @@ class TrainConfig:
     adam_beta2: float = 0.95
     grad_clip: float = 5.0
     replay_ratio: float = 0.25  # updates per env step of each task (400k steps per task -> 100k updates)
-    # Buffer reanalyze (learn/reanalyze.py), the paper's "buffer reanalyze frequency 1/50" as LightZero runs it:
-    reanalyze_interval: int = 2000  # updates between reanalyses (50 collect iterations of 40 updates); 0: off
+    # Buffer reanalyze (learn/reanalyze.py). The paper's "buffer reanalyze frequency" (1/50 Atari, 0 DMC) counts
+    # reanalyses per collect phase, as LightZero's buffer_reanalyze_freq: one phase is collect_steps_per_iter
+    # batched env steps and the updates they owe, so 1/50 is one reanalysis after every 50th phase. A phase here
+    # (400 steps x 8 envs = 3,200 env steps per task, 800 updates) is 20x LightZero Atari's (160 env steps).
+    reanalyze_freq: float = 1 / 50  # reanalyses per collect phase: 0 (off) or 1/n for a whole n
     reanalyze_batch_size: int = 160  # windows of H steps re-searched per task each time
     reanalyze_partition: float = 0.75  # drawn from this oldest fraction of each env slot's stored rows
     target: TargetUpdate = TargetUpdate.soft
@@ -201,6 +207,8 @@ class TrainConfig:
     resume: bool = True  # continue from the run folder's checkpoint; false there is an error unless overwrite
     overwrite: bool = False  # with resume=false: move the folder's run into overwritten/<time>/, start afresh
     max_skipped_updates: int = 100  # consecutive non-finite updates after which the run stops as diverged
+    # At its end a run is also diverged if its last update was skipped, or more than this fraction of its updates.
+    max_skipped_fraction: float = 0.5
     allow_oversubscribe: bool = False  # start even when replay + model need more RAM than is available
 
 
@@ -233,7 +241,8 @@ class Config:
 # since the checkpoint's model, tasks, replay and learning schedule were built from the saved values.
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
-                  "train.max_skipped_updates", "train.allow_oversubscribe", "env.num_threads", "eval", "logging")
+                  "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe",
+                  "env.num_threads", "eval", "logging")
 
 
 class ConfigError(ValueError):
@@ -258,8 +267,8 @@ _POSITIVE_INTS = {
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
                     "model.simnorm_temperature", "model.support_eps"}
-_UNIT_INTERVAL = {"train.sgd_momentum", "search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
-                  "train.reanalyze_partition", "model.dropout"}
+_UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
+                  "train.max_skipped_fraction", "train.sgd_momentum", "train.reanalyze_partition", "model.dropout"}
 
 
 def _get(cfg: Any, dotted: str) -> Any:
@@ -284,13 +293,17 @@ def validate(cfg: Any) -> None:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
     for key in ("train.cpu_threads", "train.warmup_env_steps", "search.infer_context", "search.c1", "search.dirichlet_alpha",
                 "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
-                "train.reanalyze_interval", "train.reward_coef", "train.policy_coef", "train.value_coef",
+                "train.reward_coef", "train.policy_coef", "train.value_coef",
                 "train.entropy_coef", "logging.progress_interval_s"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     for key in ("train.adam_beta1", "train.adam_beta2"):
         if not 0 <= _get(cfg, key) < 1:
             raise ConfigError(key, f"must be in [0, 1), got {_get(cfg, key)}")
+    freq = cfg.train.reanalyze_freq
+    if freq != 0 and not (0 < freq <= 1 and abs(round(1 / freq) * freq - 1) < 1e-9):
+        raise ConfigError("train.reanalyze_freq", f"reanalyses per collect phase must be 0 (off) or 1/n for a whole "
+                          f"n (one reanalysis every n phases), got {freq}")
     if cfg.env.dmc_episode_frames % cfg.env.dmc_action_repeat:
         raise ConfigError("env.dmc_episode_frames", f"{cfg.env.dmc_episode_frames} is not a whole number of agent "
                           f"steps of env.dmc_action_repeat={cfg.env.dmc_action_repeat} frames")
@@ -302,6 +315,9 @@ def validate(cfg: Any) -> None:
     if cfg.train.latent_loss == LatentLoss.group_kl and m.latent_norm not in (LatentNorm.simnorm, LatentNorm.softmax):
         raise ConfigError("train.latent_loss", f"group_kl compares distributions: it needs model.latent_norm "
                           f"simnorm or softmax, got {LatentNorm(m.latent_norm).value} (use mse or cosine)")
+    if not m.policy_log_std_min < 2.0:
+        raise ConfigError("model.policy_log_std_min",
+                          f"must be below the log-std ceiling 2, got {m.policy_log_std_min}")
     if m.support_bins % 2 == 0:
         raise ConfigError("model.support_bins", f"must be odd (symmetric around 0), got {m.support_bins}")
     if (m.latent_dim // m.nhead) % 2:

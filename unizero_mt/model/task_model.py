@@ -67,7 +67,7 @@ class TaskModel(nn.Module):
         else:
             self.action_embedding = ActionEmbedding(dims, d)
             self.decision_head = GaussianDecisionHead(self.num_head_sets, d, cfg.head_hidden, dims.action_mask,
-                                                      cfg.support_bins)
+                                                      cfg.support_bins, cfg.policy_log_std_min)
 
     def task_groups(self, task_ids: Tensor, capacity: int | None = None) -> TaskGroups:
         """The head packing for task ids [B]; with shared heads every task uses set 0.
