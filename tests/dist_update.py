@@ -14,7 +14,7 @@ from unizero_mt.config import Config, ModelConfig, Precision, TasksConfig
 from unizero_mt.data.replay import TaskReplay, Windows, sample_balanced
 from unizero_mt.distributed import GradientSum, init_from_env, split_tasks
 from unizero_mt.learn.learner import Learner
-from unizero_mt.model.world_model import WorldModel
+from unizero_mt.model.unizero.world_model import WorldModel
 
 GAMES = ["Pong", "Boxing", "Alien"]
 

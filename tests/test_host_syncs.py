@@ -17,8 +17,8 @@ import unizero_mt.search.mcts as mcts
 from unizero_mt.config import SearchConfig
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import Context
-from unizero_mt.model.search_inference import start_search
-from unizero_mt.model.world_model import WorldModel
+from unizero_mt.model.unizero.search_inference import start_search
+from unizero_mt.model.unizero.world_model import WorldModel
 from unizero_mt.search import interface
 
 from test_learner import make as make_learner  # the tests' own builders

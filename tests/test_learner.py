@@ -9,7 +9,7 @@ from unizero_mt.config import Config, ModelConfig, TargetUpdate, TasksConfig
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.learn.optimizer import decay_split
-from unizero_mt.model.world_model import WorldModel
+from unizero_mt.model.unizero.world_model import WorldModel
 
 TINY = ModelConfig(latent_dim=32, nlayer=1, nhead=2, encoder_channels=8, head_hidden=32)
 

@@ -14,7 +14,7 @@ from unizero_mt.learn.muzero_learner import MuZeroLearner, ssl_loss
 from unizero_mt.learn.optimizer import LrSchedule as Schedule
 from unizero_mt.model.context import Context
 from unizero_mt.model.gaussian_policy import Gaussian
-from unizero_mt.model.muzero import MuZeroModel, scale_gradient
+from unizero_mt.model.muzero.model import MuZeroModel, scale_gradient
 from unizero_mt.model.padded_inputs import TaskDims
 from unizero_mt.model.sessions import open_search
 from unizero_mt.search.interface import NodeEval, SampledNodeEval

@@ -15,7 +15,7 @@ from unizero_mt.data.replay import TaskReplay, replay_nbytes
 from unizero_mt.model.latent_norm import LatentNormLayer
 from unizero_mt.model.plane_encoder import PlaneEncoder, plane_encoder_cost
 from unizero_mt.model.representation import ObsKind, ObsSpec, build_representation
-from unizero_mt.model.world_model import WorldModel
+from unizero_mt.model.unizero.world_model import WorldModel
 
 CHANNELS = [4, 6]  # Breakout, SpaceInvaders
 CFG = ModelConfig(latent_dim=128, nlayer=1, nhead=2, plane_channels=16, head_hidden=32)

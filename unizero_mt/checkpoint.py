@@ -20,7 +20,7 @@ from unizero_mt.data.replay import TaskReplay
 from unizero_mt.distributed import Dist, barrier
 from unizero_mt.learn.learner import Learner
 from unizero_mt.metrics import Progress
-from unizero_mt.model.world_model import WorldModel
+from unizero_mt.model.unizero.world_model import WorldModel
 from unizero_mt.run_folder import RunFolder
 
 

@@ -35,7 +35,7 @@ from unizero_mt.bench.search import random_tree
 from unizero_mt.config import ModelConfig
 from unizero_mt.learn.muzero_learner import ssl_loss
 from unizero_mt.model import Context, WorldModel
-from unizero_mt.model.muzero import MuZeroModel
+from unizero_mt.model.muzero.model import MuZeroModel
 from unizero_mt.model.packed_linear import MKL_PACKED, use_packed_weights
 from unizero_mt.model.sessions import open_search
 from unizero_mt.model.task_model import TaskModel

@@ -18,7 +18,7 @@ from torch import Tensor
 from unizero_mt.bench.search import Expansion, random_context, random_tree
 from unizero_mt.config import Config
 from unizero_mt.model.representation import ObsKind
-from unizero_mt.model.search_inference import TreeSession, start_search
+from unizero_mt.model.unizero.search_inference import TreeSession, start_search
 from unizero_mt.precision import uses_bf16
 from unizero_mt.profiling import sync
 from unizero_mt.run_setup import build_model, legal_actions

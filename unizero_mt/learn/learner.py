@@ -17,7 +17,7 @@ from unizero_mt.learn.optimizer import LrSchedule, make_optimizer, set_lr
 from unizero_mt.learn.reanalyze import reanalyze_buffer
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
 from unizero_mt.model.heads import TaskGroups
-from unizero_mt.model.world_model import ContinuousWorldModelOutput, WorldModel
+from unizero_mt.model.unizero.world_model import ContinuousWorldModelOutput, WorldModel
 from unizero_mt.precision import autocast, uses_bf16
 from unizero_mt.profiling import StageTimer, stage
 

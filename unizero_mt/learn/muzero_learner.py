@@ -27,7 +27,7 @@ from unizero_mt.learn.learner import DeviceWindows, Learner
 from unizero_mt.learn.losses import LossInputs, SampledLossInputs, unizero_loss
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
 from unizero_mt.model.heads import TaskGroups
-from unizero_mt.model.muzero import MuZeroModel
+from unizero_mt.model.muzero.model import MuZeroModel
 from unizero_mt.profiling import stage
 
 DYNAMICS_GRAD_SCALE = 0.5

@@ -5,9 +5,9 @@ from torch import Tensor, nn
 
 from unizero_mt.model.context import Context
 from unizero_mt.model.heads import TaskGroups
-from unizero_mt.model.muzero import MuZeroModel
-from unizero_mt.model.muzero_search import start_latent_search
-from unizero_mt.model.search_inference import start_search
+from unizero_mt.model.muzero.model import MuZeroModel
+from unizero_mt.model.muzero.search_inference import start_latent_search
+from unizero_mt.model.unizero.search_inference import start_search
 from unizero_mt.search.interface import NodeEval, SampledNodeEval, SearchSession
 
 

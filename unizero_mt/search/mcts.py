@@ -6,7 +6,7 @@ over roots.
 
 There is no depth cap: every simulation expands one new node, node id ``k`` at simulation ``k``,
 however deep the tree has grown (the model's rotary, sliding-window attention keeps any depth
-exact, see ``unizero_mt.model.search_inference``).
+exact, see ``unizero_mt.model.unizero.search_inference``).
 
 Where the tree lives: on the model's device, as torch tensors. Latents and KV never leave the model
 and nothing crosses to the host per simulation on an accelerator: at simulation k the descent

@@ -13,7 +13,7 @@ from torch import Tensor
 
 from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.heads import TaskGroups
-from unizero_mt.model.muzero import MuZeroModel
+from unizero_mt.model.muzero.model import MuZeroModel
 from unizero_mt.model.task_model import Policy
 from unizero_mt.search.interface import NodeEval, SampledNodeEval, tree_size
 

@@ -39,8 +39,8 @@ from torch import Tensor
 from unizero_mt.model.context import Context
 from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.heads import TaskGroups
-from unizero_mt.model.transformer import in_window
-from unizero_mt.model.world_model import Policy, WorldModel
+from unizero_mt.model.unizero.transformer import in_window
+from unizero_mt.model.unizero.world_model import Policy, WorldModel
 from unizero_mt.search import interface
 from unizero_mt.search.interface import NodeEval, SampledNodeEval, tree_size
 

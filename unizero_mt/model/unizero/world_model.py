@@ -35,7 +35,7 @@ from unizero_mt.model.heads import DynamicsHead, TaskGroups
 from unizero_mt.model.padded_inputs import TaskDims
 from unizero_mt.model.representation import ObsSpec
 from unizero_mt.model.task_model import Policy, TaskModel, latent_norm
-from unizero_mt.model.transformer import Transformer
+from unizero_mt.model.unizero.transformer import Transformer
 from unizero_mt.profiling import StageTimer, stage
 
 __all__ = ["ContinuousWorldModelOutput", "Policy", "WorldModel", "WorldModelOutput"]
