@@ -52,7 +52,7 @@ def test_model_kind_brings_its_preset_and_the_command_line_still_wins():
     assert cfg.model.kind is ModelKind.muzero and tc.optimizer is Optimizer.sgd and tc.lr == 0.05
     assert (tc.target, tc.hard_update_interval, tc.latent_coef, tc.value_coef, tc.entropy_coef) == (
         TargetUpdate.hard, 100, 2.0, 0.25, 0.0)
-    assert cfg.search.infer_context == 0 and tc.reanalyze_interval == 0 and tc.task_batch_size == 32
+    assert cfg.search.infer_context == 0 and tc.reanalyze_freq == 0 and tc.task_batch_size == 32
     single = compose(["tasks=pong", "model=single", "model.kind=muzero"])
     assert single.train.task_batch_size == 256 and single.train.lr == 0.2
     assert compose(["tasks=pong", "model=single"]).train.task_batch_size == 64  # UniZero unchanged

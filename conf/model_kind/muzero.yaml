@@ -20,7 +20,7 @@ all:
   train.entropy_coef: 0.0
   train.td_steps: 5
   train.horizon: 10                # the table's training context length (LightZero's MuZero unrolls 5)
-  train.reanalyze_interval: 0      # buffer reanalyze frequency 0
+  train.reanalyze_freq: 0          # buffer reanalyze frequency 0
   train.augmentation: shift        # data augmentation: true
 single_task:
   train.task_batch_size: 256       # the table's batch; multitask keeps UniZero's per-task batch (matched)

@@ -187,7 +187,7 @@ def main() -> None:
     gpu = device.type == "cuda"
     cfg = ModelConfig()
     if args.quick:
-        cfg = ModelConfig(latent_dim=64, nhead=4, encoder_channels=16, head_hidden=64)
+        cfg = ModelConfig(latent_dim=64, nhead=4, encoder_channels=16, head_hidden=64, ssl_proj_dim=256, ssl_pred_dim=64)
         args.batch = args.batch or args.tasks
         args.roots = min(args.roots, 8)
     args.batch = args.batch or (256 if gpu else 16)
