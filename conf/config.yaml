@@ -12,7 +12,7 @@ search:
 
 hydra:
   run:
-    dir: runs/${tasks.name}/nl${model.nlayer}_s${train.seed}_${now:%Y%m%d-%H%M%S}
+    dir: runs/${tasks.name}/nl${model.nlayer}_s${train.seed}_${run_stamp:%Y%m%d-%H%M%S}  # rank 0's time under torchrun
   sweep:
     dir: multirun/${now:%Y%m%d-%H%M%S}
     subdir: ${hydra.job.num}_nl${model.nlayer}_s${train.seed}

@@ -43,6 +43,18 @@ def test_two_gloo_ranks_keep_identical_weights_and_collect_only_their_tasks(tmp_
     assert "Pong" in evals and "Boxing" in evals
 
 
+def test_ranks_that_start_a_second_apart_name_the_same_run_folder(tmp_path):
+    """conf/config.yaml names the folder with a per-second time; each rank resolves it, so they must agree."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    env.pop("UNIZERO_MT_RUN_STAMP", None)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+           str(ROOT / "tests" / "dist_run_dir.py"), str(tmp_path)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stderr[-4000:]
+    folders = [(tmp_path / f"rank_{r}.txt").read_text() for r in range(2)]
+    assert folders[0] == folders[1] and folders[0].startswith("runs/atari2/nl12_s0_"), folders
+
+
 @pytest.mark.parametrize("grad_clip", [1e9, 1e-3])  # never clipped; always clipped
 def test_one_update_on_two_ranks_equals_one_single_process_update(tmp_path, grad_clip):
     out = tmp_path / "ranks.pt"

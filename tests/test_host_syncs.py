@@ -25,8 +25,10 @@ from test_learner import make as make_learner  # the tests' own builders
 from test_learner import windows as learner_windows
 from test_model import make_model
 
-# Ops whose result the host must see before it can go on (data-dependent values or shapes).
-HOST_READS = {"_local_scalar_dense", "nonzero", "masked_select", "unique", "_unique2", "equal", "is_nonzero"}
+# Ops whose result the host must see before it can go on (data-dependent values or shapes). On CUDA
+# ``bincount`` reads its input's min and max to size its output: counted by name, as on a CPU it reads nothing.
+HOST_READS = {"_local_scalar_dense", "nonzero", "masked_select", "unique", "_unique2", "equal", "is_nonzero",
+              "bincount"}
 
 
 class HostReads(TorchDispatchMode):
@@ -126,3 +128,21 @@ def test_collect_step_reads_the_device_once_per_env_step(accelerator_path):
     counts, ops = collect_step_host_reads(actor, replays, steps=3)
     actor.close()
     assert counts == [1, 1, 1], ops
+
+
+def test_reanalyze_host_reads_are_one_per_batched_search(accelerator_path, monkeypatch):
+    """Buffer reanalyze sizes the heads' packing from the host's task ids: the only read per batched search is
+    the legal-action check (a bincount, or the packing's largest count read back, would add more)."""
+    from test_reanalyze import filled
+    from unizero_mt.learn import reanalyze
+
+    cfg, model, learner = make_learner()
+    cfg.train.reanalyze_batch_size = 3
+    searches = []
+    search = reanalyze._search
+    monkeypatch.setattr(reanalyze, "_search", lambda *a, **k: searches.append(1) or search(*a, **k))
+    with HostReads() as reads:
+        written = reanalyze.reanalyze_buffer(model, filled(), learner.legal, cfg, np.random.default_rng(0),
+                                             torch.Generator().manual_seed(0))
+    assert written > 0 and len(searches) > 0
+    assert reads.count == len(searches), reads.ops

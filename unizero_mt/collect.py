@@ -54,6 +54,7 @@ class Actor:
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device,
                                      legal.shape[1] if self.continuous else None)
         self.obs = self._observations([env.reset() for env in self.envs])  # [S, 3, 64, 64] or [S, O]
+        self._pinned: torch.Tensor | None = None  # the host side of the observations' copy to a GPU
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
         self.timer: StageTimer | None = None  # benchmarks install one to split a step's time
 
@@ -67,6 +68,18 @@ class Actor:
         """Every task's observations [N_k, ...] as one batch [S, ...]."""
         return np.concatenate([self.padded(p) for p in parts])
 
+    def _upload(self, obs: np.ndarray) -> torch.Tensor:
+        """Observations on the model's device. On CUDA through one pinned buffer, so the copy is asynchronous
+        (from pageable numpy a ``non_blocking`` copy is not); the buffer is rewritten only after the previous
+        step's results were read back, which orders the rewrite after the previous copy."""
+        host = torch.from_numpy(obs)
+        if self.device.type != "cuda":
+            return host.to(self.device)
+        if self._pinned is None or self._pinned.shape != host.shape or self._pinned.dtype != host.dtype:
+            self._pinned = torch.empty(host.shape, dtype=host.dtype, pin_memory=True)
+        self._pinned.copy_(host)
+        return self._pinned.to(self.device, non_blocking=True)
+
     def reset(self) -> None:
         """Start fresh episodes everywhere (envs are seeded once, at construction)."""
         self.obs = self._observations([env.reset() for env in self.envs])
@@ -78,7 +91,7 @@ class Actor:
         self.model.eval()
         t = self.timer
         with stage(t, "host_to_device"):
-            frames = torch.from_numpy(self.obs).to(self.device, non_blocking=True)
+            frames = self._upload(self.obs)
         with autocast(self.device, self.bf16):
             with stage(t, "root_step"):
                 session, root, latents = start_search(

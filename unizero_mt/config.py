@@ -158,7 +158,10 @@ class TrainConfig:
     keep_checkpoints: int = 2  # newest saves kept; the older one is the fallback if the newest is damaged
     device: str = "auto"
     precision: Precision = Precision.auto
-    cpu_threads: int = 0  # torch CPU threads; 0: half the cores (1 on 2 cores, where 2 threads stall)
+    cpu_threads: int = 0  # torch CPU threads; 0: half this process's share of the allocated cores (run_setup)
+    tf32: bool = True  # fp32 matmuls and convolutions in TF32 on Ampere and newer GPUs; false: IEEE fp32
+    prefetch: bool = True  # on a GPU, gather and pin the next minibatch in a thread while the update runs
+    dist_timeout_s: float = 10800.0  # torchrun collectives; must outlast eval.max_wall_s and a checkpoint's writes
     seed: int = 0
     resume: bool = True  # continue from the run folder's checkpoint; false there is an error unless overwrite
     overwrite: bool = False  # with resume=false: move the folder's run into overwritten/<time>/, start afresh
@@ -171,6 +174,7 @@ class EvalConfig:
     interval: int = 20_000  # env steps per task
     episodes: int = 8  # per task
     max_episode_steps: int = 27_000  # agent steps (108k frames / frame skip 4)
+    max_wall_s: float = 3600.0  # an evaluation stops here, open episodes reporting their return so far; 0: no limit
 
 
 @dataclass
@@ -195,7 +199,8 @@ class Config:
 # since the checkpoint's model, tasks, replay and learning schedule were built from the saved values.
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
-                  "train.max_skipped_updates", "train.allow_oversubscribe", "env.num_threads", "eval", "logging")
+                  "train.max_skipped_updates", "train.allow_oversubscribe", "train.tf32", "train.prefetch",
+                  "train.dist_timeout_s", "env.num_threads", "eval", "logging")
 
 
 class ConfigError(ValueError):
@@ -219,7 +224,7 @@ _POSITIVE_INTS = {
     "eval.interval", "eval.episodes", "eval.max_episode_steps",
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
-                    "model.simnorm_temperature", "model.support_eps"}
+                    "model.simnorm_temperature", "model.support_eps", "train.dist_timeout_s"}
 _UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
                   "train.reanalyze_partition", "model.dropout"}
 
@@ -247,7 +252,7 @@ def validate(cfg: Any) -> None:
     for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha",
                 "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
                 "train.reanalyze_interval", "train.reward_coef", "train.policy_coef", "train.value_coef",
-                "train.entropy_coef", "logging.progress_interval_s"):
+                "train.entropy_coef", "logging.progress_interval_s", "eval.max_wall_s"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     for key in ("train.adam_beta1", "train.adam_beta2"):
@@ -256,6 +261,9 @@ def validate(cfg: Any) -> None:
     if cfg.env.dmc_episode_frames % cfg.env.dmc_action_repeat:
         raise ConfigError("env.dmc_episode_frames", f"{cfg.env.dmc_episode_frames} is not a whole number of agent "
                           f"steps of env.dmc_action_repeat={cfg.env.dmc_action_repeat} frames")
+    if cfg.eval.max_wall_s and cfg.train.dist_timeout_s <= cfg.eval.max_wall_s:
+        raise ConfigError("train.dist_timeout_s", f"{cfg.train.dist_timeout_s} s does not outlast an evaluation "
+                          f"(eval.max_wall_s={cfg.eval.max_wall_s}): the other ranks wait that long at its gather")
     m = cfg.model
     if m.latent_dim % m.nhead:
         raise ConfigError("model.nhead", f"{m.nhead} does not divide model.latent_dim={m.latent_dim}")

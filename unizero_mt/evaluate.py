@@ -1,6 +1,7 @@
 """Greedy evaluation episodes, and latent rollouts of a trained run for the t-SNE figure."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -11,9 +12,11 @@ from unizero_mt.collect import Actor
 
 
 def evaluate(actor: Actor, max_steps: int, generator: torch.Generator,
-             progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
-    """One greedy episode per eval env; unclipped returns per game (episodes cut at ``max_steps``
-    report their return so far). ``progress(steps, episodes_ended)`` is called after every step."""
+             progress: Callable[[int, int], None] | None = None, max_wall_s: float = 0.0) -> dict[str, np.ndarray]:
+    """One greedy episode per eval env; unclipped returns per game (episodes cut at ``max_steps``, or when
+    ``max_wall_s`` > 0 seconds have passed, report their return so far). ``progress(steps, episodes_ended)`` is
+    called after every step."""
+    deadline = time.monotonic() + max_wall_s if max_wall_s > 0 else float("inf")
     actor.reset()
     e = actor.num_envs
     returns = np.full(actor.num_slots, np.nan)
@@ -28,7 +31,7 @@ def evaluate(actor: Actor, max_steps: int, generator: torch.Generator,
         returns[open_ & ended] = running[open_ & ended]
         if progress is not None:
             progress(t + 1, int((~np.isnan(returns)).sum()))
-        if not np.isnan(returns).any():
+        if not np.isnan(returns).any() or time.monotonic() >= deadline:
             break
     returns = np.where(np.isnan(returns), running, returns)
     return {game: returns[k * e:(k + 1) * e] for k, game in enumerate(actor.games)}

@@ -1,17 +1,31 @@
 """Hydra plumbing shared by the entry points: schema registration and user-error reporting."""
 from __future__ import annotations
 
+import os
 import sys
+import time
+from datetime import datetime
 from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from unizero_mt.config import Config, ConfigError, validate
+from unizero_mt.distributed import RUN_STAMP_ENV
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 ConfigStore.instance().store(name="base_config", node=Config)
+
+
+def run_stamp(pattern: str) -> str:
+    """``${run_stamp:%Y%m%d-%H%M%S}``: the run's start time, rank 0's under torchrun
+    (``distributed.agree_run_stamp``), else now."""
+    stamp = os.environ.get(RUN_STAMP_ENV)
+    return datetime.fromtimestamp(float(stamp) if stamp else time.time()).strftime(pattern)
+
+
+OmegaConf.register_new_resolver("run_stamp", run_stamp, use_cache=True, replace=True)
 
 
 def to_typed(cfg: DictConfig) -> Config:

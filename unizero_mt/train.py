@@ -36,6 +36,7 @@ from unizero_mt.data.replay import sample_balanced
 from unizero_mt.distributed import (
     Dist,
     GradientSum,
+    agree_run_stamp,
     all_true,
     barrier,
     gather_objects,
@@ -206,7 +207,7 @@ class Trainer:
         s, tc, learner = self.state, self.cfg.train, self.state.learner
         window = tc.horizon + tc.td_steps
         owed = updates_due(s.env_steps, tc.warmup_env_steps, tc.replay_ratio, learner.updates + learner.skipped)
-        if not owed or not all_true(all(r.num_windows(window).sum() > 0 for r in s.replays), self.ctx, self.device):
+        if not owed or not all_true(all(r.num_windows(window).sum() > 0 for r in s.replays), self.ctx):
             return
         progress = Progress("update", owed, "updates", self.cfg.logging.progress_interval_s, self.log)
         results = []
@@ -251,10 +252,19 @@ class Trainer:
             self.eval_actor = Actor(self.model, self.cfg, self.legal, ev.episodes, training=False,
                                     seed=self.seed + 10**6, tasks=self.own)
         progress = Progress("eval", ev.max_episode_steps, "steps", self.cfg.logging.progress_interval_s, self.log)
-        returns = evaluate(self.eval_actor, ev.max_episode_steps, s.search_rng,
-                           progress=lambda t, ended: progress.step(t, f", {ended}/{self.eval_actor.num_slots} "
-                                                                   "episodes ended"))
+        ended_at = [0, 0]  # steps, episodes ended
+
+        def on_step(t: int, ended: int) -> None:
+            ended_at[:] = t, ended
+            progress.step(t, f", {ended}/{self.eval_actor.num_slots} episodes ended")
+
+        started = time.monotonic()
+        returns = evaluate(self.eval_actor, ev.max_episode_steps, s.search_rng, progress=on_step,
+                           max_wall_s=ev.max_wall_s)
         progress.finish(f"{self.eval_actor.num_slots} episodes")
+        if ev.max_wall_s and time.monotonic() - started >= ev.max_wall_s and ended_at[1] < self.eval_actor.num_slots:
+            _warn(f"eval.max_wall_s: evaluation stopped after {ended_at[0]} steps, {ev.max_wall_s:.0f} s; "
+                  f"{self.eval_actor.num_slots - ended_at[1]} open episode(s) report their return so far")
         rows = [row for part in gather_objects(eval_rows(s.env_steps, returns, s.learner.updates, s.wall_time_s()),
                                                self.ctx) for row in part]
         result = eval_summary(rows)
@@ -297,7 +307,7 @@ def _lock(folder: RunFolder, ctx: Dist, device: torch.device) -> RunLock | None:
             lock = folder.lock().acquire()
         except RunFolderError as err:
             error = err
-    if not all_true(error is None, ctx, device):
+    if not all_true(error is None, ctx):
         raise error or RunFolderError(f"{folder.root}: rank 0 could not lock the run folder")
     if lock is not None and lock.takeover:
         _warn(f"{folder.root}: taking over the lock left by {describe_holder(lock.takeover)}, which has ended")
@@ -314,7 +324,7 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
     tc = cfg.train
     torch.set_num_threads(tc.cpu_threads or max(1, (os.cpu_count() or 2) // 2))
     device = resolve_device(tc.device)
-    ctx = init_from_env(device)
+    ctx = init_from_env(device, tc.dist_timeout_s)
     device = rank_device(device, ctx)
     folder = RunFolder(run_dir)
     lock = _lock(folder, ctx, device)
@@ -348,5 +358,6 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    agree_run_stamp()  # torchrun: every rank names its run folder from rank 0's start time
     preflight(sys.argv[1:])
     main()

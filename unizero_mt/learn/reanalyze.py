@@ -20,6 +20,7 @@ import torch
 from unizero_mt.config import Config
 from unizero_mt.data.replay import Rows, TaskReplay
 from unizero_mt.model.context import Context
+from unizero_mt.model.heads import TaskGroups
 from unizero_mt.model.search_inference import start_search
 from unizero_mt.search.interface import NodeEval
 from unizero_mt.search.mcts import run_search
@@ -27,10 +28,11 @@ from unizero_mt.search.sampled import run_sampled_search
 
 
 def _search(model: torch.nn.Module, frames: torch.Tensor, task_ids: torch.Tensor, context: Context,
-            legal: torch.Tensor, cfg: Config, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor | None]:
+            legal: torch.Tensor, cfg: Config, generator: torch.Generator,
+            groups: TaskGroups) -> tuple[torch.Tensor, torch.Tensor | None]:
     """One batched search from roots ``frames`` [R, 3, 64, 64] (or vectors [R, O]) with their contexts, with root
     noise: the policy targets [R, A] (continuous: [R, K]) and, for a continuous model, the root samples [R, K, A]."""
-    session, root, _ = start_search(model, frames, task_ids, context, cfg.search.num_simulations)
+    session, root, _ = start_search(model, frames, task_ids, context, cfg.search.num_simulations, groups)
     if isinstance(root, NodeEval):
         out = run_search(session, root, legal[task_ids], cfg.search, add_noise=True, greedy=False, generator=generator)
         return out.policy, None
@@ -56,13 +58,22 @@ def contexts(latents: torch.Tensor, actions: torch.Tensor, episode: torch.Tensor
 
 
 @torch.no_grad()
-def search_rows(model: torch.nn.Module, rows: Rows, task_ids: torch.Tensor, legal: torch.Tensor, cfg: Config,
+def _groups(model: torch.nn.Module, host_ids: np.ndarray, repeat: int, device: torch.device) -> TaskGroups:
+    """The head packing of the rows of blocks ``host_ids`` [b], each repeated ``repeat`` times, sized on the host."""
+    heads = host_ids if model.num_head_sets > 1 else np.zeros_like(host_ids)
+    ids = torch.from_numpy(host_ids).to(device).repeat_interleave(repeat)
+    return model.task_groups(ids, int(np.bincount(heads).max()) * repeat)
+
+
+def search_rows(model: torch.nn.Module, rows: Rows, host_ids: np.ndarray, legal: torch.Tensor, cfg: Config,
                 generator: torch.Generator, roots_per_search: int) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Policy targets [B, H, A] for the rows after the first ``search.infer_context`` of B row blocks
-    of one task each (``task_ids`` [B]), ``roots_per_search`` roots per batched search. A continuous model
-    gives targets [B, H, K] and their root samples [B, H, K, A]; a discrete one None for the samples."""
+    of one task each (``host_ids`` [B]), ``roots_per_search`` roots per batched search. A continuous model
+    gives targets [B, H, K] and their root samples [B, H, K, A]; a discrete one None for the samples.
+    The heads' packing is sized from the host's task ids: nothing is read from the device but the results."""
     lead = cfg.search.infer_context
     device = legal.device
+    task_ids = torch.from_numpy(host_ids).to(device)
     frames = torch.from_numpy(rows.frames).to(device)  # [B, L, 3, 64, 64] or [B, L, O]
     actions = torch.from_numpy(rows.action_vectors if model.continuous else rows.actions).to(device)
     episode = torch.from_numpy(rows.episode).to(device)
@@ -73,11 +84,11 @@ def search_rows(model: torch.nn.Module, rows: Rows, task_ids: torch.Tensor, lega
     policies, samples = [], []
     for i in range(0, b, per_chunk):
         part = slice(i, i + per_chunk)
-        latents = model.encode(frames[part], task_ids[part])  # [b', L, D]
+        latents = model.encode(frames[part], task_ids[part], _groups(model, host_ids[part], 1, device))  # [b', L, D]
         context = contexts(latents, actions[part], episode[part], lead)
         roots = frames[part, lead:].flatten(0, 1)  # [b' * H, 3, 64, 64] or [b' * H, O]
         policy, root_actions = _search(model, roots, task_ids[part].repeat_interleave(h), context, legal, cfg,
-                                       generator)
+                                       generator, _groups(model, host_ids[part], h, device))
         policies.append(policy.view(-1, h, policy.shape[-1]))
         if root_actions is not None:
             samples.append(root_actions.view(-1, h, *root_actions.shape[1:]))
@@ -96,8 +107,7 @@ def reanalyze_buffer(model: torch.nn.Module, replays: list[TaskReplay], legal: t
         return 0
     blocks = [r.rows(slots, starts - lead, lead + tc.horizon) for r, (slots, starts) in picked]
     rows = Rows.concat(blocks)
-    task_ids = torch.tensor(np.concatenate([np.full(len(blk.slot), r.task_id) for (r, _), blk in zip(picked, blocks)]),
-                            device=legal.device)
+    task_ids = np.concatenate([np.full(len(blk.slot), r.task_id, np.int64) for (r, _), blk in zip(picked, blocks)])
     policy_t, samples_t = search_rows(model, rows, task_ids, legal, cfg, generator, cfg.env.num_envs * len(replays))
     policy = policy_t.float().cpu().numpy()
     samples = None if samples_t is None else samples_t.float().cpu().numpy()

@@ -21,7 +21,8 @@ class TaskGroups:
 
     Sizing the pack needs the largest task count on the host. Without ``capacity`` it is read
     from the device (one sync); callers that know it from host-side task ids pass it (the
-    learner), or build the groups once for ids that never change (an actor's env slots).
+    learner, reanalyze), or build the groups once for ids that never change (an actor's env slots).
+    The counts are a scatter, not ``torch.bincount``, which reads its input's range to the host on CUDA.
     """
 
     def __init__(self, head_ids: Tensor, num_sets: int, capacity: int | None = None):
@@ -32,9 +33,11 @@ class TaskGroups:
             self.index: Tensor | None = None
             self.capacity = self.size
             return
-        counts = torch.bincount(head_ids, minlength=num_sets)  # [T]
-        if counts.numel() != num_sets:
-            raise ValueError(f"task ids must be in [0, {num_sets}), got up to {counts.numel() - 1}")
+        counts = torch.zeros(num_sets, dtype=torch.long, device=head_ids.device)  # [T]
+        try:  # an id out of range fails here on a CPU (a device-side assert on CUDA)
+            counts.scatter_add_(0, head_ids, torch.ones_like(head_ids))
+        except RuntimeError as err:
+            raise ValueError(f"task ids must be in [0, {num_sets}): {err}") from None
         self.capacity = int(counts.max()) if capacity is None else capacity
         order = torch.argsort(head_ids, stable=True)
         first = torch.cumsum(counts, 0) - counts  # [T] first sorted position of each task

@@ -154,7 +154,7 @@ class TreeSession:
         pos = 2 * (self.root_length + depth) + 1  # [R] position of the action token
         new = torch.ones(rows.shape[0], 2, dtype=torch.bool, device=rows.device)
 
-        x = m.embed_actions(action, self.task_ids, self.in_groups)  # [R, D]
+        x = m.embed_actions(action, self.task_ids, self.in_groups).float()  # [R, D] fp32 residual, as in training
         mask = torch.cat([in_window(pos[:, None], keys, self.window_steps), new[:, :1]], dim=1)  # [R, start + 1]
         h = m.transformer(x[:, None], pos[:, None], self.cache, start, mask[:, None])  # [R, 1, D]
         next_latent, reward_logits = m.dynamics_head(h[:, 0], self.groups)  # [R, D], [R, bins]

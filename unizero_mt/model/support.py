@@ -53,6 +53,9 @@ class Support:
         return out
 
     def to_scalar(self, logits: Tensor) -> Tensor:
-        """Logits [..., bins] -> raw scalars [...]: softmax expectation over the support, then h^-1."""
+        """Logits [..., bins] -> raw scalars [...]: softmax expectation over the support, then h^-1.
+
+        The expectation is a product and a sum, not a matmul, so autocast leaves it in float32: a bf16
+        matmul would put errors of up to ~0.6 into every value and reward the search reads."""
         probs = logits.float().softmax(-1)
-        return self.inverse(probs @ self.values(logits.device))
+        return self.inverse((probs * self.values(logits.device)).sum(-1))
