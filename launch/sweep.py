@@ -95,6 +95,7 @@ def _check_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     for option in ("max_requeues", "gpus_per_job", "signal_delay_s"):
         if getattr(args, option) < 0:
             p.error(f"--{option.replace('_', '-')}: must be >= 0, got {getattr(args, option)}")
+    _check_gpus(p, args.gpus_per_job)
     if args.time_min is None:
         args.time_min = 1440 if args.backend == "slurm" else 10080
     if args.signal_delay_s >= args.time_min * 60:
@@ -102,6 +103,13 @@ def _check_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     bad = [a for a in args.sbatch if "=" not in a]
     if bad:
         p.error(f"--sbatch: expected KEY=VALUE, got {bad}")
+
+
+def _check_gpus(p: argparse.ArgumentParser, gpus: int) -> None:
+    """A job runs one training process on one GPU: more GPUs per job would be allocated and never used."""
+    if gpus > 1:
+        p.error(f"--gpus-per-job: {gpus} GPUs, but a sweep job runs one training process, which uses one GPU; "
+                "use 1 (the sweep's jobs run side by side), or torchrun for one run over several GPUs")
 
 
 def override_key(override: str) -> str:

@@ -53,6 +53,8 @@ def test_gpu_profile_code_path_runs_quick_on_cpu(tmp_path):
                 "tree_cpu_way_us_per_sim", "tree_accelerator_way_us_per_sim", "step_eager_ms"):
         assert 0 < numbers[key] < float("inf"), key
     assert numbers["tree_accelerator_way_kernels_per_sim"] < numbers["tree_cpu_way_kernels_per_sim"]
+    assert numbers["value_decode_max_error"] < 1e-3  # bf16 autocast on the CPU: the expectation stays fp32
+    assert numbers["host_read_ops_per_update"] == 0  # the CPU path reads the tree per simulation on purpose
 
 
 def test_unknown_bench_is_a_usage_error():

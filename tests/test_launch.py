@@ -106,14 +106,14 @@ def test_slurm_submission_is_a_job_array_with_the_requested_resources(tmp_path, 
     sweep_dir = tmp_path / "sweep"
     args = ["--suite", "atari8", "--nlayers", "4", "8", "12", "--seeds", "0", "1", "--backend", "slurm",
             "--sweep-dir", str(sweep_dir), "--partition", "gpu", "--account", "proj", "--qos", "high",
-            "--constraint", "a100", "--gpus-per-job", "2", "--cpus-per-job", "6", "--mem-gb", "48",
+            "--constraint", "a100", "--gpus-per-job", "1", "--cpus-per-job", "6", "--mem-gb", "48",
             "--time-min", "90", "--signal-delay-s", "120", "--max-parallel", "3", "--max-requeues", "5",
             "--setup", "module load cuda", "--sbatch", "exclude=node7", "--", "train.env_steps=1000"]
     assert sweep.main(["--dry-run", *args]) == 0
     script = (sweep_dir / "sweep.sbatch").read_text()
     for line in ["#SBATCH --partition=gpu", "#SBATCH --account=proj", "#SBATCH --qos=high",
                  "#SBATCH --constraint=a100", "#SBATCH --array=0-5%3", "#SBATCH --time=90",
-                 "#SBATCH --gpus-per-node=2", "#SBATCH --cpus-per-task=6", "#SBATCH --mem=48GB",
+                 "#SBATCH --gpus-per-node=1", "#SBATCH --cpus-per-task=6", "#SBATCH --mem=48GB",
                  "#SBATCH --ntasks-per-node=1", "#SBATCH --signal=USR2@120", "#SBATCH --requeue",
                  "#SBATCH --exclude=node7", "module load cuda"]:
         assert line in script.splitlines(), line
@@ -229,6 +229,14 @@ def test_job_stopped_past_its_budget_is_not_recorded_as_failed(tmp_path, monkeyp
     launch = read(run_dir / "launch.json")
     assert launch["state"] == "stopped" and launch["saved"] is True
     assert read(run_dir / "run.json")["status"] == "stopped"
+
+
+def test_more_than_one_gpu_per_job_is_refused_naming_the_option(tmp_path, capsys):
+    """A sweep job's one training process uses one GPU; a second would be allocated and idle."""
+    with pytest.raises(SystemExit) as exit_:
+        sweep.main(["--backend", "slurm", "--sweep-dir", str(tmp_path / "s"), "--dry-run", "--gpus-per-job", "2"])
+    assert exit_.value.code == 2 and "--gpus-per-job: 2 GPUs" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -77,9 +77,12 @@ def test_explicit_precision_and_cuda_branch(machine, monkeypatch):
     assert precision_choice(CPU, "bf16") == (True, "bf16: set by train.precision")
     assert precision_choice(CPU, "fp32")[0] is False
     monkeypatch.setattr(torch.cuda, "get_device_name", lambda device=None: "Fake GPU")
-    for supported in (True, False):
-        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda: supported)
-        assert precision_choice(torch.device("cuda"), "auto")[0] is supported
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda: True)  # as on a V100: emulated bf16 counts
+    for capability, bf16 in (((7, 0), False), ((7, 5), False), ((8, 0), True), ((9, 0), True)):
+        monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: capability)
+        chose, reason = precision_choice(torch.device("cuda"), "auto")
+        assert chose is bf16 and f"compute capability {capability[0]}.{capability[1]}" in reason, reason
+        assert reason.startswith("bf16" if bf16 else "fp32") and ("emulated" in reason) is not bf16
     assert calls == []
 
 

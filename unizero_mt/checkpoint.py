@@ -53,6 +53,17 @@ def read_state(folder: RunFolder, step: Path, device: torch.device) -> dict[str,
     return _read(folder, step, "state.pt", lambda p: torch.load(p, map_location=device, weights_only=False))
 
 
+def device_rng_state(device: torch.device) -> dict[str, torch.Tensor]:
+    """``{"cuda_rng": state}`` of ``device``'s default generator on a GPU; nothing on a CPU (``torch_rng`` is it)."""
+    return {"cuda_rng": torch.cuda.get_rng_state(device)} if device.type == "cuda" else {}
+
+
+def restore_device_rng(rank_state: dict[str, Any], device: torch.device) -> None:
+    """Continue ``device``'s default generator from a checkpoint saved on a GPU (a CPU resume has none to set)."""
+    if device.type == "cuda" and "cuda_rng" in rank_state:
+        torch.cuda.set_rng_state(rank_state["cuda_rng"].cpu(), device)
+
+
 @dataclass
 class Checkpoint:
     """One checkpoint's files as read for this rank, before any of it touches the training state."""
@@ -98,6 +109,7 @@ class TrainState:
     wall_before_s: float = 0.0  # training time of this run's earlier processes
     started: float = field(default_factory=time.time)
     saves: int = 0
+    batches: Any = None  # the update phase's Prefetcher while one runs: its rng_state is the one to save
 
     def wall_time_s(self) -> float:
         return self.wall_before_s + time.time() - self.started
@@ -108,9 +120,12 @@ class TrainState:
                 "wall_time_s": self.wall_time_s()}
 
     def rank_state_dict(self) -> dict[str, Any]:
-        """This rank's part: its RNG streams and what it collected."""
-        return {"numpy_rng": self.rng.bit_generator.state, "search_rng": self.search_rng.get_state(),
-                "torch_rng": torch.get_rng_state(), "tasks": self.games, "weights_sha1": weights_digest(self.model),
+        """This rank's part: its RNG streams (the device's default one too: dropout on a GPU draws from it)
+        and what it collected."""
+        rng = self.rng.bit_generator.state if self.batches is None else self.batches.rng_state
+        return {"numpy_rng": rng, "search_rng": self.search_rng.get_state(),
+                "torch_rng": torch.get_rng_state(), **device_rng_state(self.search_rng.device),
+                "tasks": self.games, "weights_sha1": weights_digest(self.model),
                 "collected": {g: int(r.written.sum()) for g, r in zip(self.games, self.replays)}}
 
     def load(self, folder: RunFolder, ckpt: Checkpoint) -> None:
@@ -122,6 +137,7 @@ class TrainState:
             self.rng.bit_generator.state = ckpt.rank_state["numpy_rng"]
             self.search_rng.set_state(ckpt.rank_state["search_rng"])
             torch.set_rng_state(ckpt.rank_state["torch_rng"])
+            restore_device_rng(ckpt.rank_state, self.search_rng.device)
         for replay in self.replays:
             def load_replay(path: Path, replay: TaskReplay = replay) -> None:
                 with np.load(path) as data:  # read array by array: one array's copy at a time

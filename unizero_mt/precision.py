@@ -5,7 +5,8 @@ AVX512_BF16); there bf16 is ~1.7x slower than fp32. So ``precision=auto`` on a C
 an x86 CPU must list a native bf16 instruction (``amx_bf16`` or ``avx512_bf16`` in /proc/cpuinfo),
 and then a GEMM at the model's shapes, bf16 against fp32, must be faster in bf16 at each shape.
 That measurement takes ~0.1 s and is cached per machine (CPU, its flags, torch version, threads)
-in ``$XDG_CACHE_HOME/unizero-mt/precision.json``. CUDA: bf16 where the GPU supports it.
+in ``$XDG_CACHE_HOME/unizero-mt/precision.json``. CUDA: bf16 from compute capability 8.0 (Ampere), where
+tensor cores compute it; ``torch.cuda.is_bf16_supported()`` also counts the emulation of a V100 or T4.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ REPORTED_FLAGS = ("amx_bf16", "avx512_bf16", "avx512f", "avx2")
 GEMM_SHAPES = {"search": (16, 768, 3072), "update": (256, 768, 3072)}  # rows, in, out of a 768-wide MLP
 GEMM_CALLS = 10  # timed calls per shape and dtype, interleaved; the fastest counts
 BF16_MIN_SPEEDUP = 1.1  # bf16 must beat fp32 by this factor at every shape
+BF16_MIN_CAPABILITY = (8, 0)  # CUDA compute capability with bf16 tensor cores (A100, H100, RTX 30xx and newer)
 
 
 @dataclass(frozen=True)
@@ -146,9 +148,12 @@ def precision_choice(device: torch.device, precision: Precision | str) -> tuple[
         return precision is Precision.bf16, f"{precision.value}: set by train.precision"
     if device.type == "cuda":
         gpu = torch.cuda.get_device_name(device)
-        if torch.cuda.is_bf16_supported():
-            return True, f"bf16 (train.precision=auto): {gpu} supports it"
-        return False, f"fp32 (train.precision=auto): {gpu} has no bf16"
+        capability = tuple(torch.cuda.get_device_capability(device))
+        cc = ".".join(map(str, capability))
+        if capability >= BF16_MIN_CAPABILITY:
+            return True, f"bf16 (train.precision=auto): {gpu} has compute capability {cc}, with bf16 tensor cores"
+        return False, (f"fp32 (train.precision=auto): {gpu} has compute capability {cc}, under 8.0: bf16 would be "
+                       "emulated (slower)")
     if device.type != "cpu":
         return False, f"fp32 (train.precision=auto): bf16 is not measured on {device.type}"
     bf16, reason = _cpu_auto()
@@ -163,3 +168,17 @@ def uses_bf16(device: torch.device, precision: Precision | str) -> bool:
 def autocast(device: torch.device, bf16: bool):
     """The autocast context for model calls; float32 outputs are the model's job."""
     return torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else nullcontext()
+
+
+def configure_cuda(device: torch.device, tf32: bool) -> str | None:
+    """The cheap CUDA settings, and one line saying which, for the run's log (None off CUDA).
+
+    TF32 (``train.tf32``) runs fp32 matmuls and convolutions on Ampere+ tensor cores, 10 mantissa bits as
+    bf16 autocast keeps 7; cudnn.benchmark picks the fastest convolution per input shape, which pays for a
+    fixed-shape encoder (a collection, an update and a reanalyze batch: one search each)."""
+    if device.type != "cuda":
+        return None
+    torch.backends.cuda.matmul.allow_tf32 = tf32
+    torch.backends.cudnn.allow_tf32 = tf32
+    torch.backends.cudnn.benchmark = True
+    return f"TF32 matmuls {'on' if tf32 else 'off'} (train.tf32), cudnn.benchmark on"

@@ -91,6 +91,28 @@ def available_ram() -> int | None:
     return free
 
 
+def allocated_cpus() -> int:
+    """CPUs this process may use: its affinity mask (a Slurm or cgroup cpuset), capped by Slurm's
+    SLURM_CPUS_PER_TASK and a cgroup CPU quota (``cpu.max``), not the machine's core count."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    slurm = os.environ.get("SLURM_CPUS_PER_TASK", "")
+    if slurm.isdigit() and int(slurm) > 0:
+        cpus = min(cpus, int(slurm))
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()
+        cpus = min(cpus, -(-int(quota) // int(period)))
+    except (OSError, ValueError):  # no cgroup v2 file, or "max"
+        pass
+    return max(1, cpus)
+
+
+def default_cpu_threads() -> int:
+    """``train.cpu_threads=0``: half of this process's share of the allocation, shared by the training
+    processes on this machine (torchrun's LOCAL_WORLD_SIZE); the other half steps the envs, and on
+    2 cores 2 torch threads stall."""
+    return max(1, allocated_cpus() // int(os.environ.get("LOCAL_WORLD_SIZE", "1")) // 2)
+
+
 @dataclass
 class MemoryPlan:
     """What a run will hold once its replay is full, worked out before it is allocated."""

@@ -15,7 +15,6 @@ Rerunning in the same run folder resumes.
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 from contextlib import contextmanager
@@ -32,6 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from unizero_mt.checkpoint import Checkpoint, TrainState, read_checkpoint
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import RESUMABLE_KEYS, Config, ConfigError
+from unizero_mt.data.prefetch import Prefetcher
 from unizero_mt.data.replay import sample_balanced
 from unizero_mt.distributed import (
     Dist,
@@ -49,7 +49,7 @@ from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
 from unizero_mt.model.world_model import WorldModel
-from unizero_mt.precision import precision_choice
+from unizero_mt.precision import configure_cuda, precision_choice
 from unizero_mt.run_folder import (
     EVAL_COLUMNS,
     TRAIN_COLUMNS,
@@ -63,7 +63,15 @@ from unizero_mt.run_folder import (
     read_rows,
     write_text_atomic,
 )
-from unizero_mt.run_setup import build_model, code_version, legal_actions, memory_plan, new_replay, resolve_device
+from unizero_mt.run_setup import (
+    build_model,
+    code_version,
+    default_cpu_threads,
+    legal_actions,
+    memory_plan,
+    new_replay,
+    resolve_device,
+)
 
 
 class TrainingDiverged(RuntimeError):
@@ -99,6 +107,9 @@ class Trainer:
                  f"{cfg.model.nlayer}, {self.params / 1e6:.2f}M parameters ({self.model.parameter_summary()}); "
                  f"{memory.describe(tc.buffer_capacity)}")
         self.log(f"[setup] precision {precision_choice(device, tc.precision)[1]}")
+        cuda_settings = configure_cuda(device, tc.tf32)
+        if cuda_settings:
+            self.log(f"[setup] {cuda_settings}")
         memory.check(cfg)
         self.ckpt: Checkpoint | None = None
         if start.resume_from is not None:
@@ -211,11 +222,18 @@ class Trainer:
             return
         progress = Progress("update", owed, "updates", self.cfg.logging.progress_interval_s, self.log)
         results = []
-        for i in range(owed):
-            results.append(learner.update(sample_balanced(s.replays, tc.task_batch_size, window, s.rng)))
-            progress.step(i + 1, f", skipped {learner.skipped_in_a_row} in a row")
-            if learner.skipped_in_a_row >= tc.max_skipped_updates:
-                break
+        gpu = self.device.type == "cuda"
+        s.batches = Prefetcher(lambda: sample_balanced(s.replays, tc.task_batch_size, window, s.rng), owed, s.rng,
+                               pin=gpu, background=gpu and tc.prefetch)
+        try:
+            for i, batch in enumerate(s.batches):
+                results.append(learner.update(batch))
+                progress.step(i + 1, f", skipped {learner.skipped_in_a_row} in a row")
+                if learner.skipped_in_a_row >= tc.max_skipped_updates:
+                    break
+        finally:
+            s.batches.close()
+            s.batches = None
         progress.finish(f"{len(results)} updates (skipped {sum(r.skipped for r in results)})")
         self.actor.context.clear()  # the weights changed: cached latents are stale
         rows = [row for part in gather_objects(train_rows(learner.updates, s.env_steps, s.games, results), self.ctx)
@@ -322,7 +340,7 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
     ``unizero_mt.distributed``); rank 0 writes the run folder.
     """
     tc = cfg.train
-    torch.set_num_threads(tc.cpu_threads or max(1, (os.cpu_count() or 2) // 2))
+    torch.set_num_threads(tc.cpu_threads or default_cpu_threads())
     device = resolve_device(tc.device)
     ctx = init_from_env(device, tc.dist_timeout_s)
     device = rank_device(device, ctx)

@@ -29,7 +29,7 @@ from unizero_mt.model.encoder import FRAME_SHAPE
 from unizero_mt.model.heads import TaskLinear
 from unizero_mt.model.packed_linear import MKL_PACKED
 from unizero_mt.model.search_inference import start_search
-from unizero_mt.precision import autocast, cpu_info
+from unizero_mt.precision import autocast, configure_cuda, cpu_info
 from unizero_mt.profiling import busy_time, sync
 from unizero_mt.run_folder import write_json_atomic
 from unizero_mt.run_setup import resolve_device
@@ -49,7 +49,9 @@ def setup(args: argparse.Namespace) -> torch.device:
     if args.baseline and not Path(args.baseline).exists():
         raise SystemExit(f"--baseline {args.baseline}: no such file")
     torch.set_num_threads(args.threads)
-    return resolve_device(args.device, key="--device")
+    device = resolve_device(args.device, key="--device")
+    configure_cuda(device, tf32=True)  # the training defaults (train.tf32, cudnn.benchmark)
+    return device
 
 
 class OpCounter(TorchDispatchMode):

@@ -7,7 +7,9 @@ atari8, nlayer 12 (multitask model: D=768, 12 heads, 256 encoder channels), 8 en
 at replay ratio 0.25 (collection and updates alternate in one process; evaluation not included).
 Also times the search tree alone (64 roots x 18 actions x 50 simulations, fake model) both ways a
 search can run, to confirm on the GPU which is faster there, and the recurrent step eager, replayed
-from a captured CUDA graph and under ``torch.compile`` (``bench.step_capture``). Designed to finish
+from a captured CUDA graph and under ``torch.compile`` (``bench.step_capture``). Checks first
+(``bench.gpu_checks``): the bf16 value decoding error and the host syncs of an update, a collection
+step and a reanalyze. Designed to finish
 in a few minutes on an H100-class GPU; ``--quick`` shrinks everything so the same code path can be
 checked on a CPU.
 """
@@ -20,6 +22,7 @@ from typing import Callable
 
 from unizero_mt.bench.collect import measure_collect
 from unizero_mt.bench.common import add_common_args, report, setup
+from unizero_mt.bench.gpu_checks import gpu_checks
 from unizero_mt.bench.search import tree_overhead_both_ways
 from unizero_mt.bench.step_capture import step_ways
 from unizero_mt.bench.train import measure_train
@@ -58,6 +61,7 @@ def main() -> None:
     steps, updates = (2, 2) if args.quick else (args.collect_steps, args.updates)
     roots, sims = (8, 4) if args.quick else (64, 50)
     failures: list[str] = []
+    checks = run_phase("checks", lambda: gpu_checks(cfg, device), failures)
     trees = run_phase("tree", lambda: tree_overhead_both_ways(roots, 18, SearchConfig(num_simulations=sims),
                                                               3, device), failures)
     # A CPU checks the code path eagerly: its compile takes minutes and it has no graphs.
@@ -84,6 +88,7 @@ def main() -> None:
         numbers.update({prefix + k: v for k, v in (part or {}).items()
                         if k.startswith(("split_", "recurrent_step_", "update_", "matmul_peak"))})
     numbers.update(step or {})
+    numbers.update(checks or {})
     for way, t in (trees or {}).items():
         numbers.update({f"tree_{way}_us_per_sim": t["us_per_sim"], f"tree_{way}_kernels_per_sim": t["kernels_per_sim"]})
     report("gpu profile", {"overrides": overrides, "env_steps_per_task": cfg.train.env_steps,

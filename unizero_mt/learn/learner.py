@@ -84,7 +84,8 @@ class Learner:
         self.device = legal.device
         self.target_mode = TargetUpdate(cfg.train.target)
         self.target = model if self.target_mode is TargetUpdate.none else copy.deepcopy(model)
-        self.target.requires_grad_(self.target_mode is TargetUpdate.none)
+        # The target keeps requires_grad though it only runs under no_grad: autocast caches the bf16 copy of a
+        # weight that requires grad, so a whole reanalyze (one autocast region) casts each weight once, not per call.
         self.optimizer = make_optimizer(model, cfg.train)
         self.coef = LossCoefficients.from_config(cfg.train)
         self.latent_spec = LatentLossSpec.from_config(cfg)
