@@ -270,3 +270,36 @@ def test_pyproject_and_readme_state_the_torch_floor_the_autocast_queries_need():
     root = Path(__file__).resolve().parents[1]
     floor = re.search(r'"torch>=([\d.]+)"', (root / "pyproject.toml").read_text()).group(1)
     assert floor == "2.4" and f"torch ≥ {floor} is needed" in (root / "README.md").read_text()
+
+
+def test_training_with_the_prefetch_thread_equals_training_without(tmp_path, monkeypatch):
+    """The thread a GPU run uses, forced on a CPU: the same losses and RNG streams as drawing inline."""
+    import functools
+
+    import pandas as pd
+
+    from unizero_mt import train as train_module
+    from unizero_mt.data.prefetch import Prefetcher
+    from unizero_mt.hydra_app import compose
+
+    cfg = compose(["tasks=atari2", "+experiment=smoke", "train.env_steps=40", "train.warmup_env_steps=32",
+                   "train.replay_ratio=0.25", "train.collect_steps_per_iter=4", "train.checkpoint_interval=40",
+                   "eval.interval=40",
+                   "eval.episodes=1", "eval.max_episode_steps=2", "train.task_batch_size=2", "train.device=cpu",
+                   "logging.progress_interval_s=0"])
+    runs = {}
+    for background in (False, True):
+        monkeypatch.setattr(train_module, "Prefetcher", functools.partial(_forced, Prefetcher, background))
+        run = tmp_path / f"background_{background}"
+        train_module.train(cfg, run)
+        ckpt = run / "checkpoints" / (run / "checkpoints" / "latest").read_text()
+        runs[background] = (pd.read_csv(run / "metrics" / "train.csv"), torch.load(ckpt / "rank_0.pt",
+                                                                                   weights_only=False))
+    (inline, inline_rng), (threaded, threaded_rng) = runs[False], runs[True]
+    assert len(inline) > 0 and inline.loss_total.equals(threaded.loss_total)
+    assert inline_rng["numpy_rng"] == threaded_rng["numpy_rng"]
+    assert inline_rng["weights_sha1"] == threaded_rng["weights_sha1"]
+
+
+def _forced(cls, thread, *args, **kwargs):
+    return cls(*args, **{**kwargs, "background": thread})
