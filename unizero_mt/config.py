@@ -87,6 +87,9 @@ class EnvConfig:
     # DMControl (appendix A, as TD-MPC2): no termination, no clipping, no no-ops; the keys above are Atari's.
     dmc_action_repeat: int = 2
     dmc_episode_frames: int = 1_000  # 500 agent steps
+    # VisualMatch (tasks/visual_match.py): distraction steps; an episode is memory_length + 16 steps, which the
+    # training window and the search context must hold (conf/experiment/visual_match.yaml derives them).
+    memory_length: int = 60
 
 
 @dataclass
@@ -279,8 +282,35 @@ def validate(cfg: Any) -> None:
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
     check_games(list(cfg.tasks.games))
+    _check_memory_context(cfg)
+    rows_per_slot = cfg.train.buffer_capacity // cfg.env.num_envs
+    if rows_per_slot < cfg.train.horizon + cfg.train.td_steps:
+        raise ConfigError("train.buffer_capacity", f"{cfg.train.buffer_capacity} rows over env.num_envs="
+                          f"{cfg.env.num_envs} slots leave {rows_per_slot} per slot, fewer than one window of "
+                          f"train.horizon + train.td_steps = {cfg.train.horizon + cfg.train.td_steps} rows")
     if cfg.train.overwrite and cfg.train.resume:
         raise ConfigError("train.overwrite", "only applies with train.resume=false (a resumed run is never replaced)")
     device = str(cfg.train.device)
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
         raise ConfigError("train.device", f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
+
+
+def _check_memory_context(cfg: Any) -> None:
+    """A VisualMatch suite needs its whole episode in the training window and in the search context."""
+    from unizero_mt.tasks.registry import GAMES
+    from unizero_mt.tasks.visual_match import episode_steps
+
+    if not any(GAMES[g].kind == "visual_match" for g in cfg.tasks.games):
+        return
+    memory = cfg.env.memory_length
+    if memory < 0:
+        raise ConfigError("env.memory_length", f"must be non-negative, got {memory}")
+    episode = episode_steps(memory)
+    if cfg.train.horizon < episode:
+        raise ConfigError("train.horizon", f"{cfg.train.horizon} steps cannot hold a VisualMatch episode of "
+                          f"env.memory_length + 16 = {episode} steps (the colour is seen at its first step); "
+                          "use +experiment=visual_match, which derives it")
+    if cfg.search.infer_context < episode - 1:
+        raise ConfigError("search.infer_context", f"{cfg.search.infer_context} context steps cannot reach back "
+                          f"over a VisualMatch episode of {episode} steps: at least {episode - 1}; use "
+                          "+experiment=visual_match, which derives it")

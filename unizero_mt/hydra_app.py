@@ -12,6 +12,8 @@ from unizero_mt.config import Config, ConfigError, validate
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 
 ConfigStore.instance().store(name="base_config", node=Config)
+# `${plus:a,b}` = a + b, for keys derived from others (conf/experiment/visual_match.yaml: H = memory_length + 16).
+OmegaConf.register_new_resolver("plus", lambda a, b: a + b, replace=True)
 
 
 def to_typed(cfg: DictConfig) -> Config:

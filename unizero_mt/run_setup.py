@@ -21,7 +21,7 @@ from unizero_mt.model.padded_inputs import TaskDims, prefix_masks
 from unizero_mt.model.world_model import WorldModel
 from unizero_mt.run_folder import RunFolder, RunFolderError, read_config
 from unizero_mt.tasks.factory import action_count
-from unizero_mt.tasks.registry import DMC_TASKS, is_continuous
+from unizero_mt.tasks.registry import DMC_TASKS, GAMES, is_continuous
 
 GiB = 2**30
 
@@ -58,10 +58,20 @@ def legal_actions(cfg: Config, device: torch.device) -> torch.Tensor:
     return prefix_masks(counts).to(device)
 
 
+def observation_encoder(cfg: Config) -> torch.nn.Module | None:
+    """The encoder of a discrete suite whose observations are not Atari frames (VisualMatch); None otherwise."""
+    if all(GAMES[g].kind == "visual_match" for g in cfg.tasks.games):
+        from unizero_mt.model.visual_match_encoder import VisualMatchEncoder
+
+        return VisualMatchEncoder(cfg.model)
+    return None
+
+
 def build_model(cfg: Config, legal: torch.Tensor) -> WorldModel:
-    """The world model for the suite: discrete actions on frames, or (DMControl) continuous actions on vectors."""
+    """The world model for the suite: discrete actions on frames (or VisualMatch views), or (DMControl)
+    continuous actions on vectors."""
     model = WorldModel(cfg.model, num_tasks=legal.shape[0], num_actions=legal.shape[1], horizon=cfg.train.horizon,
-                       dims=task_dims(cfg))
+                       dims=task_dims(cfg), encoder=observation_encoder(cfg))
     return model.to(legal.device)
 
 
@@ -69,7 +79,7 @@ def new_replay(cfg: Config, model: WorldModel, legal: torch.Tensor, task_id: int
     """The replay of one task: frames and the action set's policy, or for a continuous suite padded observation
     vectors, the continuous action column with the task's mask and K = search.num_sampled_actions root samples."""
     if not model.continuous:
-        return TaskReplay(cfg.train.buffer_capacity, cfg.env.num_envs, legal.shape[1], task_id)
+        return TaskReplay(cfg.train.buffer_capacity, cfg.env.num_envs, legal.shape[1], task_id, model.obs_shape)
     return TaskReplay(cfg.train.buffer_capacity, cfg.env.num_envs, cfg.search.num_sampled_actions, task_id,
                       obs_shape=model.obs_shape, obs_dtype=np.float32, action_mask=legal[task_id].cpu().numpy())
 
@@ -135,7 +145,7 @@ def memory_plan(cfg: Config, model: WorldModel, num_actions: int, tasks: int, de
         per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, cfg.search.num_sampled_actions,
                                  model.obs_shape, np.float32, num_actions)
     else:
-        per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, num_actions)
+        per_task = replay_nbytes(cfg.train.buffer_capacity, cfg.env.num_envs, num_actions, model.obs_shape)
     replay = tasks * per_task
     weights = sum(p.numel() * p.element_size() for p in model.parameters())
     target = 0 if cfg.train.target == TargetUpdate.none else 1

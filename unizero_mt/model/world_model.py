@@ -59,9 +59,11 @@ class ContinuousWorldModelOutput(WorldModelOutput):
 
 class WorldModel(nn.Module):
     def __init__(self, cfg: ModelConfig, num_tasks: int, num_actions: int, horizon: int,
-                 dims: TaskDims | None = None):
+                 dims: TaskDims | None = None, encoder: nn.Module | None = None):
         """``dims``: the observation and action sizes of continuous-action vector tasks (then ``num_actions``
-        must be ``dims.action_size``); None for discrete actions on frames."""
+        must be ``dims.action_size``); None for discrete actions on frames. ``encoder``: a discrete suite's
+        observation encoder when its observations are not Atari frames (it has ``obs_shape``, e.g.
+        ``VisualMatchEncoder``); None: the frame ``Encoder``."""
         super().__init__()
         if dims is not None and (dims.num_tasks != num_tasks or dims.action_size != num_actions):
             raise ValueError(f"TaskDims of {dims.num_tasks} tasks x {dims.action_size} action dims for a model of "
@@ -73,6 +75,8 @@ class WorldModel(nn.Module):
         self.latent_dim = cfg.latent_dim
         self.continuous = dims is not None
         self.obs_shape: tuple[int, ...] = FRAME_SHAPE if dims is None else (dims.obs_size,)
+        if encoder is not None:
+            self.obs_shape = tuple(encoder.obs_shape)
         self.num_head_sets = num_tasks if HeadSharing(cfg.heads) is HeadSharing.per_task else 1
         self.support = Support(cfg.support_bins, cfg.support_eps)
         d = cfg.latent_dim
@@ -84,7 +88,7 @@ class WorldModel(nn.Module):
         self.action_embedding: nn.Module
         self.decision_head: nn.Module
         if dims is None:
-            self.encoder = Encoder(cfg)
+            self.encoder = Encoder(cfg) if encoder is None else encoder
             self.action_embedding = nn.Embedding(num_actions, d)
             nn.init.normal_(self.action_embedding.weight, mean=0.0, std=0.02)
             self.decision_head = DecisionHead(self.num_head_sets, d, cfg.head_hidden, num_actions, cfg.support_bins)

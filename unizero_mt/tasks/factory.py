@@ -9,11 +9,15 @@ from unizero_mt.tasks.registry import GAMES
 
 
 def make_envs(game: str, num_envs: int, cfg: EnvConfig, *, full_action_space: bool, training: bool, seed: int):
-    """``AtariEnvs``, ``MinAtarEnvs`` or ``DmcEnvs`` (same methods: reset, send/recv/step -> EnvStep, close).
+    """``AtariEnvs``, ``MinAtarEnvs``, ``VisualMatchEnvs`` or ``DmcEnvs`` (same methods: reset, send/recv/step -> EnvStep, close).
 
     DMControl envs take continuous actions [N, action_dim] and have no action set or lives.
     """
     kind = GAMES[game].kind
+    if kind == "visual_match":
+        from unizero_mt.tasks.visual_match import VisualMatchEnvs
+
+        return VisualMatchEnvs(num_envs, cfg.memory_length, seed=seed, game=game)
     if kind == "dmc":
         from unizero_mt.tasks.dmc import DmcEnvs
 
@@ -25,6 +29,10 @@ def make_envs(game: str, num_envs: int, cfg: EnvConfig, *, full_action_space: bo
 def action_count(game: str, cfg: EnvConfig, full_action_space: bool) -> int:
     if GAMES[game].kind == "dmc":
         raise ValueError(f"{game} has continuous actions: its size is DMC_TASKS[{game!r}].action_dim")
+    if GAMES[game].kind == "visual_match":
+        from unizero_mt.tasks.visual_match import NUM_ACTIONS
+
+        return NUM_ACTIONS  # one action set: the four moves
     if GAMES[game].kind == "minatar":
         if full_action_space:
             return MINATAR_ACTIONS

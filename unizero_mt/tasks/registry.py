@@ -29,7 +29,7 @@ class GameInfo:
     ale_id: str  # snake_case ROM name (ale_py's vector env), MinAtar game name, or dm_control "domain-task"
     random_score: float
     human_score: float | None  # None: no human reference (MinAtar, DMControl)
-    kind: str = "atari"  # "atari" | "minatar" | "dmc"
+    kind: str = "atari"  # "atari" | "minatar" | "dmc" | "visual_match"
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,7 @@ def _minatar(name: str, game: str, random_score: float) -> GameInfo:
     return GameInfo(name, game, random_score, None, kind="minatar")
 
 
+VISUAL_MATCH_RANDOM_SUCCESS = 0.053
 DMC_MAX_RETURN = 1000.0  # 1,000 frames of reward in [0, 1]: DMC scores are raw returns in [0, 1000]
 
 # The paper's 18 DMControl tasks, named domain_task (e.g. cartpole_swingup): observation and action sizes,
@@ -115,6 +116,10 @@ GAMES: dict[str, GameInfo] = {g.name: g for g in [
     _minatar("MinAtarFreeway", "freeway", 0.134),
     _minatar("MinAtarSeaquest", "seaquest", 0.086),
     *[_dmc(name) for name in DMC_TASKS],
+    # VisualMatch (tasks/visual_match.py): the return is the success (0/1); the random score is the measured success
+    # rate of uniform random actions, 0.053 (``visual_match.random_policy_success(60, 20000)``; 0.052 at
+    # memory_length 1 with seed 1: the distraction phase does not change it).
+    GameInfo("VisualMatch", "visual_match", VISUAL_MATCH_RANDOM_SUCCESS, None, kind="visual_match"),
 ]}
 
 SUITES: dict[str, list[str]] = {
@@ -122,6 +127,7 @@ SUITES: dict[str, list[str]] = {
     "atari26": [name for name, info in GAMES.items() if info.kind == "atari"],
     "minatar": [name for name, info in GAMES.items() if info.kind == "minatar"],
     "dmc18": list(DMC_TASKS),
+    "visual_match": ["VisualMatch"],
 }
 # The MinAtar README's random-policy Breakout return (mean, standard error over 1000 episodes).
 MINATAR_README_RANDOM_BREAKOUT = (0.5, 0.023)
@@ -140,6 +146,9 @@ def check_games(games: list[str]) -> None:
             raise ConfigError("tasks.games", f"unknown game {game!r}; known: {', '.join(GAMES)}")
     if len(set(games)) != len(games):
         raise ConfigError("tasks.games", f"lists a game twice: {games}")
+    memory = [game for game in games if GAMES[game].kind == "visual_match"]
+    if memory and len(memory) != len(games):
+        raise ConfigError("tasks.games", f"mixes VisualMatch ((3, 5, 5) views) with games of other observations")
     continuous = [game for game in games if GAMES[game].kind == "dmc"]
     if continuous and len(continuous) != len(games):
         raise ConfigError("tasks.games", f"mixes continuous-action DMControl tasks ({', '.join(continuous)}) "
