@@ -190,3 +190,41 @@ def test_encoder_and_model_take_views():
     z = model.encode(torch.from_numpy(envs.reset()))
     assert z.shape == (3, 64) and torch.allclose(z.view(3, 8, 8).sum(-1), torch.ones(3, 8))  # SimNorm groups
     assert new_replay(cfg, model, legal, 0).frames.shape[2:] == OBS_SHAPE
+
+
+def test_search_over_a_long_context_equals_the_full_forward():
+    """At H = 41 with a full 40-step context (memory_length 25), a path 12 levels deep sees exactly what a
+    full forward over context, root and path sees: the root cache and the gathered path fit the window."""
+    from unizero_mt.config import ModelConfig
+    from unizero_mt.model import ContextWindow, WorldModel, start_search
+    from unizero_mt.model.visual_match_encoder import VisualMatchEncoder
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(latent_dim=32, nlayer=2, nhead=4, encoder_channels=16, head_hidden=32, dropout=0.0)
+    h, roots, depth = 41, 2, 12
+    model = WorldModel(cfg, 1, NUM_ACTIONS, horizon=h, encoder=VisualMatchEncoder(cfg)).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    envs = VisualMatchEnvs(roots, 25, seed=0)
+    views = torch.from_numpy(envs.reset())
+    window = ContextWindow(roots, h - 1, cfg.latent_dim, "cpu")
+    slots, tasks = torch.arange(roots), torch.zeros(roots, dtype=torch.long)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for _ in range(h - 1):
+            out = envs.step(np.zeros(roots, np.int64))
+            window.push(slots, model.encode(torch.from_numpy(out.obs)), torch.randint(0, NUM_ACTIONS, (roots,), generator=g))
+        ctx = window.gather(slots)
+        session, root, _ = start_search(model, views, tasks, ctx, depth)
+        actions = torch.randint(0, NUM_ACTIONS, (depth, roots), generator=g)
+        evals = [session.expand(torch.full((roots,), k), actions[k], torch.full((roots,), k + 1)) for k in range(depth)]
+        lat = torch.cat([ctx.latents, session.latents[:, :depth + 1]], 1)  # [R, 40 + 13, D]
+        act = torch.cat([ctx.actions, actions.T, torch.zeros(roots, 1, dtype=torch.long)], 1)
+        ref = model.forward_latents(lat, act, tasks)
+    for k, e in enumerate(evals, start=1):
+        t = h - 1 + k  # the child's step
+        torch.testing.assert_close(session.latents[:, k], ref.next_latents[:, t - 1], atol=1e-5, rtol=0)
+        torch.testing.assert_close(e.prior_logits, ref.policy_logits[:, t], atol=1e-5, rtol=0)
+        torch.testing.assert_close(e.value, model.support.to_scalar(ref.value_logits[:, t]), atol=1e-4, rtol=1e-5)
+    torch.testing.assert_close(root.prior_logits, ref.policy_logits[:, h - 1], atol=1e-5, rtol=0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHES = ("envs", "dmc", "model", "search", "collect", "train", "gpu")
+BENCHES = ("envs", "dmc", "model", "search", "collect", "train", "gpu", "visual_match")
 
 
 def main() -> None:
