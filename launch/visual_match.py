@@ -1,0 +1,214 @@
+"""The VisualMatch comparison (docs/visual_match.md): success rate against memory length, per world model.
+
+    python -m launch.visual_match run --sweep-dir sweeps/visual_match [--memory-lengths 1 20 60]
+        [--kinds unizero muzero] [--seeds 0 1] [--env-steps N] [-- training overrides]
+    python -m launch.visual_match export --sweep-dir sweeps/visual_match     # small files -> docs/visual_match/runs
+    python -m launch.visual_match summary [--out docs/visual_match]         # results.md + figures from the copies
+    python -m launch.visual_match plan --probe RUN_DIR --bench BENCH.json     # projected wall time of a run grid
+
+``run`` is one ``launch.sweep`` grid on the local backend: ``model.kind`` x ``env.memory_length`` x seeds,
+every run on ``+experiment=visual_match`` (H and the search context follow the memory length) with the same
+env steps, longest memory first, two jobs at once with one torch thread each. Runs are named
+``nl2_kind-<kind>_memory_length-<m>_s<seed>`` whether or not this checkout's config has ``model.kind``:
+where it has not (only UniZero exists), the key is left out of the overrides and only ``--kinds unizero``
+is accepted, so a later checkout with the key resumes the same run folders. Rerunning ``run`` on the same
+folder resumes unfinished runs from their checkpoints and skips finished ones.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+from launch import sweep
+from launch.manifest import RUNS_DIR, LaunchError
+from launch.study import export
+from unizero_mt.config import ModelConfig
+
+PRESET = "+experiment=visual_match"
+KIND_KEY = "model.kind"
+
+
+def has_model_kind() -> bool:
+    return any(f.name == "kind" for f in fields(ModelConfig))
+
+
+def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
+    split = argv.index("--") if "--" in argv else len(argv)
+    p = argparse.ArgumentParser(prog="python -m launch.visual_match", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("command", choices=["run", "export", "summary", "plan"])
+    p.add_argument("--sweep-dir", type=Path, default=Path("sweeps/visual_match"))
+    p.add_argument("--out", type=Path, default=Path("docs/visual_match"), help="export/summary target (%(default)s)")
+    p.add_argument("--memory-lengths", type=int, nargs="+", default=[1, 20, 60], help="(%(default)s)")
+    p.add_argument("--kinds", nargs="+", default=["unizero", "muzero"], help="model.kind values (%(default)s)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="(%(default)s)")
+    p.add_argument("--env-steps", type=int, default=20_000, help="env steps per run (%(default)s)")
+    p.add_argument("--max-parallel", type=int, default=2, help="jobs at once (%(default)s)")
+    p.add_argument("--cpus-per-job", type=int, default=1, help="torch threads per job (%(default)s)")
+    p.add_argument("--dry-run", action="store_true", help="run: write the manifest only")
+    p.add_argument("--probe", type=Path, help="plan: a finished run folder whose eval.csv gives the wall time")
+    p.add_argument("--bench", type=Path, help="plan: a `bench visual_match --json` file (cost against H)")
+    args = p.parse_args(argv[:split])
+    if min(args.memory_lengths) < 0:
+        p.error(f"--memory-lengths: must be >= 0, got {args.memory_lengths}")
+    return args, argv[split + 1:]
+
+
+def entries(args: argparse.Namespace, overrides: list[str]) -> tuple[argparse.Namespace, list]:
+    """The sweep options and its jobs, named with the kind whether or not the config has ``model.kind``."""
+    kinds = list(dict.fromkeys(args.kinds))
+    native = has_model_kind()
+    if not native and kinds != ["unizero"]:
+        raise LaunchError(f"--kinds {' '.join(kinds)}: this checkout's config has no {KIND_KEY} (only UniZero "
+                          "exists here); pass --kinds unizero, or merge the MuZero world model first")
+    lengths = ",".join(map(str, sorted(set(args.memory_lengths), reverse=True)))  # longest (slowest) first
+    grid = [f"{KIND_KEY}={','.join(kinds)}"] if native else []
+    options, _ = sweep.parse_args(
+        ["--suite", "visual_match", "--nlayers", "2", "--seeds", *map(str, args.seeds), "--backend", "local",
+         "--sweep-dir", str(args.sweep_dir), "--max-parallel", str(args.max_parallel),
+         "--cpus-per-job", str(args.cpus_per_job), "--grid", *grid, f"env.memory_length={lengths}",
+         *(["--dry-run"] if args.dry_run else [])])
+    base = [PRESET, f"train.env_steps={args.env_steps}", *overrides]
+    sweep.check_overrides(base)
+    jobs = sweep.build_entries(options, base)
+    if not native:  # the name and grid the same job gets once model.kind exists
+        for job in jobs:
+            job.name = job.name.replace("nl2_", "nl2_kind-unizero_", 1)
+            job.group = job.group.replace("nl2_", "nl2_kind-unizero_", 1)
+            job.run_dir = str(Path(job.run_dir).with_name(job.name))
+            job.grid = {KIND_KEY: "unizero", **job.grid}
+    return options, jobs
+
+
+def eval_rows(run_dir: Path) -> list[dict[str, float]]:
+    with open(run_dir / "metrics" / "eval.csv", newline="") as f:
+        return [{k: float(v) for k, v in row.items() if k != "task"} for row in csv.DictReader(f)]
+
+
+def run_point(run_dir: Path) -> tuple[str, int, int]:
+    """(kind, memory_length, seed) of a run folder, from its saved config."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    return str(cfg.model.get("kind", "unizero")), int(cfg.env.memory_length), int(cfg.train.seed)
+
+
+def wilson(successes: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson interval of a success rate: an honest interval even at 0 or 1 and few episodes."""
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def summary(out: Path) -> Path:
+    """results.md (last-eval success per kind x memory length, episodes pooled over seeds, Wilson 95% CI) and
+    success_vs_steps.png / success_vs_memory.png, from the exported run folders under ``out/runs``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = sorted(p for p in (out / RUNS_DIR).iterdir() if (p / "metrics" / "eval.csv").is_file())
+    if not runs:
+        raise LaunchError(f"{out / RUNS_DIR}: no exported runs (run `export` first)")
+    table: dict[tuple[str, int], list[dict[str, float]]] = {}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for run in runs:
+        kind, memory, seed = run_point(run)
+        rows = eval_rows(run)
+        table.setdefault((kind, memory), []).append(rows[-1])
+        ax.plot([r["env_steps"] for r in rows], [r["return_mean"] for r in rows], label=f"{kind} m={memory} s{seed}")
+    ax.set(xlabel="env steps", ylabel="success rate (greedy eval)", ylim=(-0.02, 1.02))
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "success_vs_steps.png", dpi=120)
+    lines = ["| model.kind | memory_length | env steps | seeds | eval episodes | success | 95% CI (Wilson) |",
+             "|---|---|---|---|---|---|---|"]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for kind in sorted({k for k, _ in table}):
+        xs, ys, lo, hi = [], [], [], []
+        for (k, memory), last in sorted(table.items()):
+            if k != kind:
+                continue
+            n = sum(r["episodes"] for r in last)
+            wins = sum(r["return_mean"] * r["episodes"] for r in last)
+            low, high = wilson(wins, n)
+            steps = "/".join(str(int(r["env_steps"])) for r in last)
+            lines.append(f"| {kind} | {memory} | {steps} | {len(last)} | {int(n)} | {wins / n:.2f} | "
+                         f"[{low:.2f}, {high:.2f}] |")
+            xs.append(memory), ys.append(wins / n), lo.append(wins / n - low), hi.append(high - wins / n)
+        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=kind)
+    ax.set(xlabel="memory length", ylabel="success rate", ylim=(-0.02, 1.02))
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "success_vs_memory.png", dpi=120)
+    path = out / "results.md"
+    path.write_text("\n".join(["# VisualMatch: success rate at the last evaluation", "", *lines, ""]))
+    return path
+
+
+def plan(args: argparse.Namespace) -> None:
+    """Project the grid's wall time: the probe's measured seconds per env step, scaled to each memory length by
+    the bench's busy cost of a collection step and of the updates it owes (replay ratio) at that H."""
+    from omegaconf import OmegaConf
+
+    if not (args.probe and args.bench):
+        raise LaunchError("plan needs --probe RUN_DIR and --bench BENCH.json")
+    rows = eval_rows(args.probe)
+    cfg = OmegaConf.load(args.probe / "config.yaml")
+    probe_h = int(cfg.train.horizon)
+    wall_per_step = rows[-1]["wall_time_s"] / rows[-1]["env_steps"]
+    bench = json.loads(args.bench.read_text())["numbers"]
+    ratio, roots = float(cfg.train.replay_ratio), int(cfg.env.num_envs)
+
+    def cost(h: int) -> float:  # busy seconds per env step of one run
+        return bench[f"H{h}_search_busy_s"] / roots + ratio * bench[f"H{h}_update_busy_s"]
+
+    if f"H{probe_h}_update_busy_s" not in bench:
+        raise LaunchError(f"--bench {args.bench}: has no H={probe_h} (the probe's window); rerun it with that H")
+    kinds = len(set(args.kinds))
+    total = 0.0
+    print(f"probe: {args.probe} (H={probe_h}): {wall_per_step:.3f} s per env step, evals included")
+    for m in sorted(set(args.memory_lengths)):
+        h = m + 16
+        if f"H{h}_update_busy_s" not in bench:
+            raise LaunchError(f"--bench {args.bench}: has no H={h}; rerun it with --horizons ... {h}")
+        hours = wall_per_step * cost(h) / cost(probe_h) * args.env_steps / 3600
+        runs = len(args.seeds) * kinds
+        total += hours * runs
+        print(f"  memory_length {m:3d} (H={h:3d}): {hours:.2f} h per run x {runs} runs")
+    print(f"total {total:.1f} run-hours = {total / args.max_parallel:.1f} h wall on {args.max_parallel} parallel jobs "
+          f"(other kinds assumed to cost what UniZero does)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args, overrides = parse_args(argv)
+    try:
+        if args.command == "run":
+            options, jobs = entries(args, overrides)
+            return sweep.run_jobs(options, jobs, ["python", "-m", "launch.visual_match", *argv],
+                                  {"visual_match": {k: str(v) for k, v in vars(args).items()}, "overrides": overrides})
+        if args.command == "export":
+            copied = export(args.sweep_dir, args.out / RUNS_DIR)
+            print(f"[visual_match] copied the small files of {len(copied)} run(s) to {args.out / RUNS_DIR}")
+        elif args.command == "summary":
+            print(f"[visual_match] wrote {summary(args.out)} and its figures")
+        else:
+            plan(args)
+    except LaunchError as err:
+        print(f"launch.visual_match: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
