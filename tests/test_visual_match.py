@@ -197,12 +197,12 @@ def test_search_over_a_long_context_equals_the_full_forward():
     full forward over context, root and path sees: the root cache and the gathered path fit the window."""
     from unizero_mt.config import ModelConfig
     from unizero_mt.model import ContextWindow, WorldModel, start_search
-    from unizero_mt.model.visual_match_encoder import VisualMatchEncoder
+    from unizero_mt.model.representation import ObsSpec
 
     torch.manual_seed(0)
     cfg = ModelConfig(latent_dim=32, nlayer=2, nhead=4, encoder_channels=16, head_hidden=32, dropout=0.0)
     h, roots, depth = 41, 2, 12
-    model = WorldModel(cfg, 1, NUM_ACTIONS, horizon=h, encoder=VisualMatchEncoder(cfg)).eval()
+    model = WorldModel(cfg, 1, NUM_ACTIONS, horizon=h, obs=ObsSpec.views()).eval()
     with torch.no_grad():
         for p in model.parameters():
             p.add_(torch.randn_like(p) * 0.1)

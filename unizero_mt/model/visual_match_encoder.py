@@ -22,7 +22,7 @@ from unizero_mt.tasks.visual_match import OBS_SHAPE
 class VisualMatchEncoder(nn.Module):
     obs_shape = OBS_SHAPE
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, norm: LatentNormLayer | None = None):
         super().__init__()
         c = cfg.encoder_channels
         if c % 4:
@@ -35,10 +35,13 @@ class VisualMatchEncoder(nn.Module):
             cin = width
         self.trunk = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
         self.proj = nn.Linear(c, cfg.latent_dim)
-        self.norm = LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
+        self.norm = norm or LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
 
-    def forward(self, views: Tensor) -> Tensor:
-        """uint8 [N, 3, 5, 5] -> normalized latents [N, D]."""
-        if views.shape[1:] != OBS_SHAPE:
-            raise ValueError(f"views must be [N, {', '.join(map(str, OBS_SHAPE))}], got {tuple(views.shape)}")
-        return self.norm(self.proj(self.trunk(views.to(torch.float32) / 255.0)))  # [N, D]
+    def forward(self, views: Tensor, task_ids: Tensor | None = None, groups: object = None) -> Tensor:
+        """uint8 [N, *S, 3, 5, 5] -> normalized latents [N, *S, D]; ``task_ids`` and ``groups`` are unused (the
+        signature is every representation network's, ``model/representation.py``)."""
+        if views.shape[-3:] != OBS_SHAPE or views.dim() < 4:
+            raise ValueError(f"views must be [N, ..., {', '.join(map(str, OBS_SHAPE))}], got {tuple(views.shape)}")
+        lead = views.shape[:-3]
+        x = self.trunk(views.reshape(-1, *OBS_SHAPE).to(torch.float32) / 255.0)  # [N, C]
+        return self.norm(self.proj(x)).view(*lead, -1)  # [N, *S, D]
