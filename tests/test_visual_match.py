@@ -228,3 +228,45 @@ def test_search_over_a_long_context_equals_the_full_forward():
         torch.testing.assert_close(e.prior_logits, ref.policy_logits[:, t], atol=1e-5, rtol=0)
         torch.testing.assert_close(e.value, model.support.to_scalar(ref.value_logits[:, t]), atol=1e-4, rtol=1e-5)
     torch.testing.assert_close(root.prior_logits, ref.policy_logits[:, h - 1], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("from_start", [False, True])
+def test_bootstrap_values_see_the_window_start_only_when_asked(from_start):
+    """train.bootstrap_from_window_start: the n-step bootstrap values depend on the window's first view (the
+    colour) only when on; the latent targets are the same either way."""
+    from unizero_mt.data.replay import TaskReplay
+    from unizero_mt.hydra_app import compose
+    from unizero_mt.learn.learner import Learner, to_device
+    from unizero_mt.run_setup import build_model, legal_actions
+
+    cfg = compose(["+experiment=visual_match", "env.memory_length=2", "model.dropout=0",
+                   f"train.bootstrap_from_window_start={from_start}"])
+    legal = legal_actions(cfg, torch.device("cpu"))
+    torch.manual_seed(0)
+    model = build_model(cfg, legal)
+    with torch.no_grad():  # off the zero-initialized value head
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    learner = Learner(model, cfg, legal)
+    rng = np.random.default_rng(0)
+    window = cfg.train.horizon + cfg.train.td_steps
+    replay = TaskReplay(4 * window, 1, NUM_ACTIONS, 0, OBS_SHAPE)
+    for _ in range(window):
+        replay.add_step(rng.integers(0, 255, (1, *OBS_SHAPE), dtype=np.uint8), rng.integers(0, 4, 1),
+                        np.zeros(1, np.float32), np.zeros(1, np.float32), np.zeros(1, bool),
+                        np.full((1, 4), 0.25, np.float32), np.zeros(1, np.float32), np.zeros(1, bool),
+                        np.zeros((1, *OBS_SHAPE), np.uint8))
+    w = replay.sample(1, window, rng)
+    other = copy_windows(w)
+    other.frames[:, 0] = 255 - other.frames[:, 0]
+    groups = learner.model.task_groups(torch.zeros(1, dtype=torch.long))
+    latents, values, _ = learner._targets(to_device(w, torch.device("cpu")), groups)
+    latents2, values2, _ = learner._targets(to_device(other, torch.device("cpu")), groups)
+    torch.testing.assert_close(latents, latents2)
+    assert (not torch.allclose(values, values2)) == from_start
+
+
+def copy_windows(w):
+    from dataclasses import fields, replace
+
+    return replace(w, **{f.name: getattr(w, f.name).copy() for f in fields(w)})

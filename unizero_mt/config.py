@@ -157,6 +157,10 @@ class TrainConfig:
     target: TargetUpdate = TargetUpdate.soft
     target_momentum: float = 0.05
     hard_update_interval: int = 100
+    # The target model's pass for the n-step bootstrap values: off, it starts td_steps rows into the window (as
+    # LightZero's UniZero), so a bootstrap value never sees the window's first rows; on, it starts at the window's
+    # first row (+ td_steps steps of compute) and each value sees up to H steps, e.g. VisualMatch's colour.
+    bootstrap_from_window_start: bool = False
     latent_loss: LatentLoss = LatentLoss.group_kl
     latent_coef: float = 10.0
     reward_coef: float = 1.0

@@ -104,12 +104,18 @@ class Learner:
         h, n = self.train_cfg.horizon, self.train_cfg.td_steps
         self.target.eval()
         with self._autocast():
-            encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
-            target_latents = encoded[:, :h]  # rows 1..H
             actions = w.model_actions(self.target.continuous)
-            shifted = self.target.forward_latents(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h], w.task_ids,
-                                                  groups)
-        bootstrap = self.target.support.to_scalar(shifted.value_logits.float())  # [B, H]
+            if self.train_cfg.bootstrap_from_window_start:  # rows 0..H+n-1: each value sees its last H steps
+                encoded = self.target.encode(w.frames[:, :h + n], w.task_ids, groups)
+                target_latents = encoded[:, 1:h + 1]  # rows 1..H
+                values = self.target.forward_latents(encoded, actions[:, :h + n], w.task_ids, groups).value_logits
+                value_logits = values[:, n:]  # rows n..n+H-1
+            else:  # rows n..n+H-1 only
+                encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
+                target_latents = encoded[:, :h]  # rows 1..H
+                value_logits = self.target.forward_latents(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h],
+                                                           w.task_ids, groups).value_logits
+        bootstrap = self.target.support.to_scalar(value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
                                                   n, self.train_cfg.discount, h)
         return target_latents.float(), values, value_mask
