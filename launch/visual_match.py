@@ -175,18 +175,23 @@ def plan(args: argparse.Namespace) -> None:
     if f"H{probe_h}_update_busy_s" not in bench:
         raise LaunchError(f"--bench {args.bench}: has no H={probe_h} (the probe's window); rerun it with that H")
     kinds = len(set(args.kinds))
-    total = 0.0
-    print(f"probe: {args.probe} (H={probe_h}): {wall_per_step:.3f} s per env step, evals included")
+    total = idle = 0.0
+    print(f"probe: {args.probe} (H={probe_h}): {wall_per_step:.3f} s per env step, evals included; "
+          f"busy cost {cost(probe_h):.3f} s per env step (bench)")
     for m in sorted(set(args.memory_lengths)):
         h = m + 16
         if f"H{h}_update_busy_s" not in bench:
             raise LaunchError(f"--bench {args.bench}: has no H={h}; rerun it with --horizons ... {h}")
         hours = wall_per_step * cost(h) / cost(probe_h) * args.env_steps / 3600
+        alone = cost(h) * args.env_steps / 3600  # a core to itself, no evals
         runs = len(args.seeds) * kinds
-        total += hours * runs
-        print(f"  memory_length {m:3d} (H={h:3d}): {hours:.2f} h per run x {runs} runs")
-    print(f"total {total:.1f} run-hours = {total / args.max_parallel:.1f} h wall on {args.max_parallel} parallel jobs "
-          f"(other kinds assumed to cost what UniZero does)")
+        total, idle = total + hours * runs, idle + alone * runs
+        print(f"  memory_length {m:3d} (H={h:3d}): {hours:.2f} h per run as loaded as the probe, {alone:.2f} h on a "
+              f"core of its own, x {runs} runs")
+    print(f"total {total:.1f} run-hours = {total / args.max_parallel:.1f} h wall on {args.max_parallel} parallel jobs as "
+          f"loaded as the probe; {idle:.1f} run-hours = {idle / args.max_parallel:.1f} h on {args.max_parallel} idle "
+          "cores (other kinds assumed to cost what UniZero does at the same H: an upper bound for MuZero, whose "
+          "update unrolls a few steps, not H)")
 
 
 def main(argv: list[str] | None = None) -> int:
