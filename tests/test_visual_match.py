@@ -165,7 +165,7 @@ def test_config_derives_the_window_and_refuses_a_short_one():
     from unizero_mt.hydra_app import compose
 
     cfg = compose(["+experiment=visual_match", "env.memory_length=20"])
-    assert (cfg.train.horizon, cfg.search.infer_context) == (36, 35) and cfg.train.reanalyze_interval == 0
+    assert (cfg.train.horizon, cfg.search.infer_context) == (36, 35) and cfg.train.reanalyze_freq == 0
     assert (cfg.model.latent_dim, cfg.model.nhead) == (64, 4)
     cfg.train.horizon = 35
     with pytest.raises(ConfigError, match="train.horizon"):
@@ -270,3 +270,24 @@ def copy_windows(w):
     from dataclasses import fields, replace
 
     return replace(w, **{f.name: getattr(w, f.name).copy() for f in fields(w)})
+
+
+def test_train_smoke_runs_end_to_end(tmp_path):
+    """`python -m unizero_mt.train +experiment=visual_match env.memory_length=1` at a tiny budget: collect, update,
+    evaluate, checkpoint; the evaluation's return is a success rate."""
+    import csv
+    import os
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    args = ["+experiment=visual_match", "env.memory_length=1", "env.num_envs=2", "search.num_simulations=2",
+            "train.env_steps=60", "train.warmup_env_steps=40", "train.task_batch_size=2", "train.buffer_capacity=400",
+            "train.collect_steps_per_iter=10", "train.checkpoint_interval=60", "eval.interval=60", "eval.episodes=2",
+            "logging.progress_interval_s=0", f"hydra.run.dir={run}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    out = subprocess.run([sys.executable, "-m", "unizero_mt.train", *args], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = list(csv.DictReader(open(run / "metrics" / "eval.csv")))
+    assert rows and 0.0 <= float(rows[-1]["return_mean"]) <= 1.0 and int(rows[-1]["updates"]) > 0

@@ -20,7 +20,7 @@ search:
 train:
   horizon: ${plus:${env.memory_length},16}
   task_batch_size: 64  # the paper's batch size, one task
-  reanalyze_interval: 0  # buffer reanalyze off for the long-term benchmark
+  reanalyze_freq: 0.0  # buffer reanalyze off for the long-term benchmark (the paper's 0)
   buffer_capacity: 200000  # a row is ~100 bytes here; the paper keeps 1M
   env_steps: 200000
   warmup_env_steps: 2000
