@@ -58,6 +58,13 @@ class LifeLoss(str, Enum):
     ignore = "ignore"  # nothing
 
 
+class MinAtarObs(str, Enum):
+    """What a MinAtar game shows the model."""
+
+    planes = "planes"  # its own [C, 10, 10] boolean state, channels padded over the suite (model/plane_encoder.py)
+    frames = "frames"  # drawn as a (3, 64, 64) RGB frame for the Atari encoder (exercises that path cheaply)
+
+
 class EnvBackend(str, Enum):
     ale_vector = "ale_vector"  # ale_py's native multithreaded AtariVectorEnv
     gym_sync = "gym_sync"  # gymnasium SyncVectorEnv over AtariPreprocessing
@@ -87,6 +94,10 @@ class EnvConfig:
     # DMControl (appendix A, as TD-MPC2): no termination, no clipping, no no-ops; the keys above are Atari's.
     dmc_action_repeat: int = 2
     dmc_episode_frames: int = 1_000  # 500 agent steps
+    minatar_obs: MinAtarObs = MinAtarObs.planes
+    # VisualMatch (tasks/visual_match.py): distraction steps; an episode is memory_length + 16 steps, which the
+    # training window and the search context must hold (conf/experiment/visual_match.yaml derives them).
+    memory_length: int = 60
 
 
 @dataclass
@@ -99,6 +110,7 @@ class ModelConfig:
     dropout: float = 0.1
     encoder_channels: int = 256
     encoder_res_blocks: int = 1
+    plane_channels: int = 16  # MinAtar planes: the 3x3 conv's width (MinAtar's own baselines use 16)
     latent_norm: LatentNorm = LatentNorm.simnorm
     simnorm_dim: int = 8
     simnorm_temperature: float = 1.0
@@ -151,6 +163,10 @@ class TrainConfig:
     target: TargetUpdate = TargetUpdate.soft
     target_momentum: float = 0.05
     hard_update_interval: int = 100
+    # The target model's pass for the n-step bootstrap values: off, it starts td_steps rows into the window (as
+    # LightZero's UniZero), so a bootstrap value never sees the window's first rows; on, it starts at the window's
+    # first row (+ td_steps steps of compute) and each value sees up to H steps, e.g. VisualMatch's colour.
+    bootstrap_from_window_start: bool = False
     latent_loss: LatentLoss = LatentLoss.group_kl
     latent_coef: float = 10.0
     reward_coef: float = 1.0
@@ -222,7 +238,8 @@ class ConfigError(ValueError):
 _POSITIVE_INTS = {
     "env.num_envs", "env.frame_skip", "env.max_episode_frames", "env.num_threads", "env.dmc_action_repeat",
     "env.dmc_episode_frames",
-    "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.simnorm_dim",
+    "model.latent_dim", "model.nlayer", "model.nhead", "model.encoder_channels", "model.plane_channels",
+    "model.simnorm_dim",
     "model.head_hidden", "model.support_bins",
     "search.num_simulations", "search.num_sampled_actions", "search.infer_context",
     "train.env_steps", "train.horizon", "train.task_batch_size", "train.td_steps", "train.buffer_capacity",
@@ -303,8 +320,35 @@ def validate(cfg: Any) -> None:
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
     check_games(list(cfg.tasks.games))
+    _check_memory_context(cfg)
+    rows_per_slot = cfg.train.buffer_capacity // cfg.env.num_envs
+    if rows_per_slot < cfg.train.horizon + cfg.train.td_steps:
+        raise ConfigError("train.buffer_capacity", f"{cfg.train.buffer_capacity} rows over env.num_envs="
+                          f"{cfg.env.num_envs} slots leave {rows_per_slot} per slot, fewer than one window of "
+                          f"train.horizon + train.td_steps = {cfg.train.horizon + cfg.train.td_steps} rows")
     if cfg.train.overwrite and cfg.train.resume:
         raise ConfigError("train.overwrite", "only applies with train.resume=false (a resumed run is never replaced)")
     device = str(cfg.train.device)
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
         raise ConfigError("train.device", f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
+
+
+def _check_memory_context(cfg: Any) -> None:
+    """A VisualMatch suite needs its whole episode in the training window and in the search context."""
+    from unizero_mt.tasks.registry import GAMES
+    from unizero_mt.tasks.visual_match import episode_steps
+
+    if not any(GAMES[g].kind == "visual_match" for g in cfg.tasks.games):
+        return
+    memory = cfg.env.memory_length
+    if memory < 0:
+        raise ConfigError("env.memory_length", f"must be non-negative, got {memory}")
+    episode = episode_steps(memory)
+    if cfg.train.horizon < episode:
+        raise ConfigError("train.horizon", f"{cfg.train.horizon} steps cannot hold a VisualMatch episode of "
+                          f"env.memory_length + 16 = {episode} steps (the colour is seen at its first step); "
+                          "use +experiment=visual_match, which derives it")
+    if cfg.search.infer_context < episode - 1:
+        raise ConfigError("search.infer_context", f"{cfg.search.infer_context} context steps cannot reach back "
+                          f"over a VisualMatch episode of {episode} steps: at least {episode - 1}; use "
+                          "+experiment=visual_match, which derives it")
