@@ -72,7 +72,7 @@ def host_syncs(cfg: Config, device: torch.device) -> dict[str, float]:
     legal = legal_actions(cfg, device)
     model = build_model(cfg, legal)
     learner = Learner(model, cfg, legal)
-    replays = filled_replays(len(cfg.tasks.games), legal.shape[1], 200, cfg.train.seed)
+    replays = filled_replays(cfg, model, legal, 200, cfg.train.seed)
     rng = np.random.default_rng(0)
     generator = torch.Generator(device=device).manual_seed(0)
     window = cfg.train.horizon + cfg.train.td_steps
