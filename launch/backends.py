@@ -1,8 +1,12 @@
 """Submitting sweep jobs: a Slurm job array through submitit, or local processes under a concurrency cap."""
 from __future__ import annotations
 
+import contextlib
+import io
+import re
 import shlex
 import shutil
+import subprocess
 import sys
 import time
 from collections import deque
@@ -10,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import submitit
+from submitit.core.utils import FailedJobError
 from submitit.slurm.slurm import _make_sbatch_string
 
 from launch.job import LAUNCH_FILE, TrainJob, now, read_json
@@ -28,7 +33,7 @@ class SlurmOptions:
     account: str | None = None
     qos: str | None = None
     constraint: str | None = None
-    gpus_per_job: int = 1
+    gpus_per_job: int = 0
     cpus_per_job: int = 8
     mem_gb: int = 64
     time_min: int = 1440
@@ -81,12 +86,84 @@ def require_slurm() -> None:
                           "or add --dry-run to only write the sbatch script")
 
 
+@dataclass
+class NodeSize:
+    """What one node of a partition offers, as sinfo lists it."""
+
+    cpus: int
+    mem_gb: float
+    gpus: int
+
+
+def partition_nodes(partition: str | None) -> list[NodeSize] | None:
+    """The nodes of ``partition`` (of the default partition when None): [] for a partition sinfo does not
+    list, None when sinfo cannot run. GPUs come from the Gres column (``gpu:4``, ``gpu:a100:4(S:0-1)``)."""
+    try:
+        out = subprocess.run(["sinfo", "-h", "-N", "-o", "%P|%c|%m|%G"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0:
+        return None
+    nodes = []
+    for line in out.stdout.splitlines():
+        name, cpus, mem_mb, gres = (line.split("|") + ["", "", "", ""])[:4]
+        if (name.rstrip("*") == partition if partition else name.endswith("*")) and cpus.isdigit():
+            gpus = [int(m.group(1)) for m in re.finditer(r"(?:^|,)gpu(?::[^:,(]+)?:(\d+)", gres)]
+            nodes.append(NodeSize(int(cpus), int(mem_mb) / 1024 if mem_mb.isdigit() else float("inf"), sum(gpus)))
+    return nodes
+
+
+# sbatch's error -> the launcher option behind it
+_SBATCH_OPTIONS = [("partition", "--partition"), ("gres", "--gpus-per-job"), ("memory", "--mem-gb"),
+                   ("feature", "--constraint"), ("account", "--account"), ("qos", "--qos"),
+                   ("time limit", "--time-min"),
+                   ("node configuration", "--cpus-per-job, --mem-gb or --gpus-per-job")]
+
+
+def submission_error(stderr: str, options: SlurmOptions) -> LaunchError:
+    """One line out of sbatch's refusal, naming the option that most likely caused it."""
+    lines = [line.removeprefix("sbatch: error: ").strip() for line in stderr.splitlines()
+             if "error" in line.lower() and "Traceback" not in line]
+    message = "; ".join(dict.fromkeys(lines)) or (stderr.strip().splitlines() or ["no message"])[-1]
+    values = {"--partition": options.partition, "--gpus-per-job": options.gpus_per_job, "--mem-gb": options.mem_gb,
+              "--constraint": options.constraint, "--account": options.account, "--qos": options.qos,
+              "--time-min": options.time_min}
+    hint = next((option for word, option in _SBATCH_OPTIONS if word in message.lower()), None)
+    where = "" if hint is None else (f" (check {hint} {values[hint]})" if hint in values else f" (check {hint})")
+    return LaunchError(f"sbatch refused the job array: {message}{where}")
+
+
+# squeue states of a job that is queued, running or about to run again
+_ALIVE = {"PENDING", "RUNNING", "CONFIGURING", "COMPLETING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED", "RESIZING",
+          "SUSPENDED", "SIGNALING", "STAGE_OUT", "STOPPED"}
+
+
+def slurm_job_alive(job_id: str | None) -> bool | None:
+    """Whether Slurm still queues or runs the job; None when squeue cannot tell (no Slurm, controller down).
+
+    A job Slurm no longer knows (it ended long enough ago) is not alive."""
+    if not job_id:
+        return False
+    try:
+        out = subprocess.run(["squeue", "-h", "-j", str(job_id), "-o", "%T"], capture_output=True, text=True,
+                             timeout=60)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0:
+        return False if "Invalid job id" in out.stderr else None
+    return bool(_ALIVE & set(out.stdout.split()))
+
+
 def submit_slurm(sweep_dir: Path, entries: list[JobEntry], manifest: Manifest, options: SlurmOptions,
                  max_parallel: int, max_requeues: int) -> None:
     """Submit all entries as one job array and record their ids; returns once Slurm has accepted them."""
     executor = submitit.SlurmExecutor(folder=_jobs_folder(sweep_dir), max_num_timeout=max_requeues)
     executor.update_parameters(**options.parameters(max_parallel))
-    jobs = executor.submit_array([_train_job(e, max_requeues, options.cpus_per_job) for e in entries])
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):  # submitit echoes sbatch's stderr; the error below says it
+            jobs = executor.submit_array([_train_job(e, max_requeues, options.cpus_per_job) for e in entries])
+    except FailedJobError as err:
+        raise submission_error(str(err), options) from None
     submitted = now()
     for entry, job in zip(entries, jobs):
         entry.mark("submitted", backend="slurm", job_id=str(job.job_id), submitted=submitted,

@@ -37,6 +37,13 @@ def record_event(run_dir: Path, state: str, **fields: Any) -> None:
     write_json_atomic(path, data)
 
 
+def slurm_restarts() -> int:
+    """How often Slurm has requeued this job, however that happened (submitit's requeue after a signal, an
+    external ``scontrol requeue``, a node failure): SLURM_RESTART_COUNT, 0 outside Slurm or on a first run."""
+    value = os.environ.get("SLURM_RESTART_COUNT", "")
+    return int(value) if value.isdigit() else 0
+
+
 def _job_id() -> str | None:
     """The scheduler's id of the current job; None when called outside submitit."""
     try:
@@ -51,6 +58,8 @@ class TrainJob(submitit.helpers.Checkpointable):
 
     ``requeues`` travels inside the pickled resubmission, so a requeued job knows its remaining budget
     without trusting files a crash may have left behind; a new ``launch.sweep`` submission starts afresh.
+    A job requeued behind submitit's back (``scontrol requeue``) runs its old pickle again, so on Slurm the
+    count is also Slurm's own restart count, whichever is larger.
     """
 
     overrides: list[str]
@@ -64,6 +73,7 @@ class TrainJob(submitit.helpers.Checkpointable):
         """Train to completion; torch is imported here so the thread count is set before it starts."""
         run_dir = Path(self.run_dir)
         overrides = list(self.overrides)
+        self.requeues = max(self.requeues, slurm_restarts())
         if self.torch_threads:
             os.environ["OMP_NUM_THREADS"] = str(self.torch_threads)
             overrides.append(f"train.cpu_threads={self.torch_threads}")  # train() sets torch's count from it

@@ -5,11 +5,12 @@
 #   launch/slurm_local.sh stop DIR    # stop the daemons this script started in DIR (by their PIDs)
 #
 # Needs root and apt-get (Debian's slurmctld, slurmd, slurm-client and munge: Slurm 22.05). Everything
-# the cluster writes (config, state, spool, logs, PIDs, munge socket) lives under DIR; the daemons run
+# the cluster writes (config, state, spool, logs, PIDs) lives under DIR, munged's socket in a /tmp folder; the daemons run
 # in the foreground (-D) in the background of this shell, since the machine may have no service manager.
 # The node is this host (`hostname -s`) with the CPUs and memory `slurmd -C` finds, in partition
 # `debug`. A requeued job waits AuthInfo's cred_expire (REQUEUE_HOLD_S, 30 here, Slurm's default 120)
 # before it may start again; `scontrol update JobId=<id> StartTime=now` releases it at once.
+# A step told to end gets SIGKILL KillWait (5 s here, Slurm's default 30) after SIGTERM.
 # SLURM_LOCAL_PORT (6817) and the next port are slurmctld's and slurmd's.
 set -euo pipefail
 
@@ -35,6 +36,9 @@ stop() {
         fi
         rm -f "$dir/$name.pid"
     done
+    if [[ -f $dir/munge.dir ]]; then
+        rm -rf "$(cat "$dir/munge.dir")" "$dir/munge.dir"
+    fi
 }
 
 install() {
@@ -53,17 +57,19 @@ install() {
 }
 
 start_munge() {
-    # munged refuses a socket or key that others could write; its folder belongs to the munge user.
+    # munged refuses a socket or key others could write, and runs as the munge user, so its folder is one that
+    # user can reach (DIR's parents may be private, as pytest's are): a fresh one under /tmp, named in DIR.
     [[ -s /etc/munge/munge.key ]] || { mungekey --create --keyfile=/etc/munge/munge.key &&
                                        chown munge:munge /etc/munge/munge.key && chmod 0400 /etc/munge/munge.key; }
-    chmod 0755 "$dir"
-    mkdir -p "$dir/munge" && chown munge:munge "$dir/munge" && chmod 0755 "$dir/munge"
-    setpriv --reuid=munge --regid=munge --init-groups munged --foreground --socket="$dir/munge/munge.socket" \
-        --pid-file="$dir/munge/munged.pid" --log-file="$dir/munge/munged.log" --seed-file="$dir/munge/munged.seed" \
-        >"$dir/munge/munged.out" 2>&1 &
+    munge_dir=$(mktemp -d /tmp/slurm_local_munge.XXXXXX)
+    echo "$munge_dir" >"$dir/munge.dir"
+    chown munge:munge "$munge_dir" && chmod 0755 "$munge_dir"
+    setpriv --reuid=munge --regid=munge --init-groups munged --foreground --socket="$munge_dir/munge.socket" \
+        --pid-file="$munge_dir/munged.pid" --log-file="$munge_dir/munged.log" --seed-file="$munge_dir/munged.seed" \
+        >"$dir/munged.out" 2>&1 &
     echo $! >"$dir/munged.pid"
-    for _ in $(seq 100); do [[ -S $dir/munge/munge.socket ]] && return; sleep 0.1; done
-    fail "munged did not start; see $dir/munge/munged.log"
+    for _ in $(seq 100); do [[ -S $munge_dir/munge.socket ]] && return; sleep 0.1; done
+    fail "munged did not start; see $dir/munged.out"
 }
 
 write_conf() {
@@ -80,7 +86,7 @@ SlurmctldPort=$port
 SlurmdPort=$((port + 1))
 AuthType=auth/munge
 CredType=cred/munge
-AuthInfo=socket=$dir/munge/munge.socket,cred_expire=$hold
+AuthInfo=socket=$munge_dir/munge.socket,cred_expire=$hold
 StateSaveLocation=$dir/state
 SlurmdSpoolDir=$dir/spool
 SlurmctldPidFile=$dir/slurmctld.daemon.pid
@@ -97,6 +103,7 @@ SchedulerType=sched/backfill
 MpiDefault=none
 ReturnToService=2
 MinJobAge=600
+KillWait=5
 $node State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP
 EOF

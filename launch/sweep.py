@@ -19,7 +19,17 @@ import re
 import sys
 from pathlib import Path
 
-from launch.backends import DRY_RUN_SCRIPT, SlurmOptions, require_slurm, run_local, sbatch_script, submit_slurm
+from launch.backends import (
+    DRY_RUN_SCRIPT,
+    NodeSize,
+    SlurmOptions,
+    partition_nodes,
+    require_slurm,
+    run_local,
+    sbatch_script,
+    slurm_job_alive,
+    submit_slurm,
+)
 from launch.job import LAUNCH_FILE, LIVE_STATES, read_json
 from launch.manifest import RUNS_DIR, JobEntry, LaunchError, Manifest
 
@@ -61,10 +71,12 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     s.add_argument("--account")
     s.add_argument("--qos")
     s.add_argument("--constraint")
-    s.add_argument("--gpus-per-job", type=int, default=1,
-                   help="GPUs per job; the job runs one training process, which uses one of them (%(default)s)")
+    s.add_argument("--gpus-per-job", type=int,
+                   help="GPUs per job; the job runs one training process, which uses one of them "
+                   "(default: 1 where the partition's nodes have GPUs, else 0: training on CPU)")
     s.add_argument("--cpus-per-job", type=int, help="Slurm --cpus-per-task and torch threads per job "
-                   "(default: 8 on slurm; max(1, cores // (2 * max-parallel)) locally)")
+                   "(default: 8 on slurm, or the partition's largest node's CPUs if fewer; "
+                   "max(1, cores // (2 * max-parallel)) locally)")
     s.add_argument("--mem-gb", type=int, default=64, help="(%(default)s)")
     s.add_argument("--time-min", type=int, help="time limit per job and per requeue (default: 1440 on slurm, "
                    "10080 locally)")
@@ -93,7 +105,7 @@ def _check_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         if value is not None and value < 1:
             p.error(f"--{option.replace('_', '-')}: must be >= 1, got {value}")
     for option in ("max_requeues", "gpus_per_job", "signal_delay_s"):
-        if getattr(args, option) < 0:
+        if getattr(args, option) is not None and getattr(args, option) < 0:
             p.error(f"--{option.replace('_', '-')}: must be >= 0, got {getattr(args, option)}")
     if args.time_min is None:
         args.time_min = 1440 if args.backend == "slurm" else 10080
@@ -234,6 +246,36 @@ def build_entries(args: argparse.Namespace, overrides: list[str]) -> list[JobEnt
     return entries
 
 
+def fit_partition(args: argparse.Namespace, cpus: int | None) -> tuple[int, int]:
+    """(GPUs, CPUs) per job on Slurm: the defaults where not given (1 GPU where the partition has GPUs, else
+    0; at most 8 CPUs), checked against the partition's largest node, since Slurm queues a job no node can
+    hold and leaves it pending for good (Reason=PartitionConfig)."""
+    gpus = args.gpus_per_job
+    if args.backend == "local":
+        return gpus or 0, cpus or 1
+    where = f"partition {args.partition}" if args.partition else "the default partition"
+    nodes = partition_nodes(args.partition)
+    if nodes is None:  # no sinfo here (a dry run away from the cluster): Slurm checks at submission
+        if gpus is None:
+            print(f"[sweep] sinfo could not tell whether {where} has GPUs; --gpus-per-job 1 assumed", flush=True)
+        return (1 if gpus is None else gpus), cpus or 8
+    if not nodes:
+        raise LaunchError(f"--partition {args.partition}: sinfo lists no such partition" if args.partition
+                          else "--partition: this cluster has no default partition; name one")
+    most = NodeSize(max(n.cpus for n in nodes), max(n.mem_gb for n in nodes), max(n.gpus for n in nodes))
+    if gpus is None:
+        gpus = min(most.gpus, 1)
+        if not gpus:
+            print(f"[sweep] {where} has no GPUs (sinfo Gres); --gpus-per-job 0, jobs train on CPU", flush=True)
+    if cpus is None:
+        cpus = min(8, most.cpus)
+    for option, asked, has, unit in (("--gpus-per-job", gpus, most.gpus, "GPUs"), ("--cpus-per-job", cpus, most.cpus,
+                                     "CPUs"), ("--mem-gb", args.mem_gb, most.mem_gb, "GB of memory")):
+        if asked > has:
+            raise LaunchError(f"{option} {asked}: the largest node of {where} has {has:g} {unit}")
+    return gpus, cpus
+
+
 def validate_config(overrides: list[str], option_hint: str) -> None:
     """Compose the job's config now, so a typo fails here and not after hours in the queue."""
     from hydra.errors import HydraException
@@ -271,20 +313,30 @@ def to_submit(entry: JobEntry, args: argparse.Namespace) -> bool:
     if args.force:
         return True
     launch = read_json(run_dir / LAUNCH_FILE)
-    local = entry.backend == "local"
     if launch.get("state") in LIVE_STATES:
-        if local and not _local_job_alive(launch.get("pid")):
-            print(f"[sweep] {entry.name}: launch.json says {launch['state']} but process {launch.get('pid')} "
-                  "is gone; resubmitting (it resumes from its last checkpoint)")
+        if _job_gone(entry.backend, launch.get("pid") if entry.backend == "local" else launch.get("job_id")):
+            print(f"[sweep] {entry.name}: launch.json says {launch['state']} but {entry.backend} job "
+                  f"{launch.get('job_id')} is gone; resubmitting (it resumes from its last checkpoint)")
             return True
         print(f"[sweep] {entry.name}: launch.json says {launch['state']} (updated {launch.get('updated')}), "
               "skipped; pass --force if that job is gone")
         return False
-    if not launch and entry.state in ("submitted", "running") and not (local and not _local_job_alive(entry.job_id)):
+    if not launch and entry.state in ("submitted", "running"):
+        if _job_gone(entry.backend, entry.job_id):
+            print(f"[sweep] {entry.name}: {entry.backend} job {entry.job_id} ended before it started; resubmitting")
+            return True
         print(f"[sweep] {entry.name}: {entry.state} as {entry.backend} job {entry.job_id} and not started yet, "
               "skipped; pass --force if that job is gone")
         return False
     return True
+
+
+def _job_gone(backend: str, job: str | int | None) -> bool:
+    """Whether a job is known to have ended: its local process is gone, or Slurm no longer queues or runs it
+    (a job killed outright, e.g. its batch shell signalled, leaves launch.json saying running)."""
+    if backend == "local":
+        return not _local_job_alive(job)
+    return slurm_job_alive(None if job is None else str(job)) is False
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -315,19 +367,21 @@ def run_jobs(args: argparse.Namespace, entries: list[JobEntry], command: list[st
     if not local and not args.dry_run:
         require_slurm()
     max_parallel = args.max_parallel or (max(1, cores // 2) if local else len(entries))
-    cpus = args.cpus_per_job or (max(1, cores // (2 * max_parallel)) if local else 8)
+    cpus = args.cpus_per_job or (max(1, cores // (2 * max_parallel)) if local else None)
     for entry in entries:
         validate_config(entry.overrides, f"job {entry.name}: --suite {args.suite}, --grid and the overrides after --")
 
+    gpus, cpus = fit_partition(args, cpus)
     args.sweep_dir.mkdir(parents=True, exist_ok=True)
     manifest = Manifest(args.sweep_dir)
     manifest.command = command
     manifest.args = {**{k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-                     **record, "max_parallel": max_parallel, "cpus_per_job": cpus}
+                     **record, "max_parallel": max_parallel, "cpus_per_job": cpus,
+                     "gpus_per_job": gpus}
     entries = [manifest.add(e) for e in entries]
     todo = [e for e in entries if to_submit(e, args)]
     options = SlurmOptions(partition=args.partition, account=args.account, qos=args.qos,
-                           constraint=args.constraint, gpus_per_job=args.gpus_per_job, cpus_per_job=cpus,
+                           constraint=args.constraint, gpus_per_job=gpus, cpus_per_job=cpus,
                            mem_gb=args.mem_gb, time_min=args.time_min, signal_delay_s=args.signal_delay_s,
                            job_name=args.job_name or f"unizero-{args.suite}", setup=args.setup,
                            sbatch_args=dict(a.split("=", 1) for a in args.sbatch))

@@ -164,7 +164,10 @@ class Trainer:
         self.actor = Actor(self.model, cfg, self.legal, cfg.env.num_envs, training=True, seed=self.seed + s.env_steps,
                            tasks=self.own)
         self.eval_actor: Actor | None = None
-        self.next_eval = (s.env_steps // cfg.eval.interval + 1) * cfg.eval.interval
+        # from the last evaluation eval.csv holds: one a signal cut short is redone at the resume point
+        evaluated = [int(float(r["env_steps"])) for r in read_rows(self.folder.eval_file)]
+        last_eval = max((n for n in evaluated if n <= s.env_steps), default=0)
+        self.next_eval = (last_eval // cfg.eval.interval + 1) * cfg.eval.interval
         self.next_ckpt = (s.env_steps // tc.checkpoint_interval + 1) * tc.checkpoint_interval
         self.steps_at_start, self.last_print = s.env_steps, -float("inf")
         self.last_norm_mean = self.record.info["last_normalized_mean"] if self.record else None
@@ -175,6 +178,9 @@ class Trainer:
         """Algorithm 1 until every task has train.env_steps; returns the final evaluation's summary."""
         s, tc = self.state, self.cfg.train
         s.started = self.started = time.time()
+        if self.next_eval <= s.env_steps < tc.env_steps:  # resumed past an evaluation that did not finish
+            self.summary = self.evaluate()
+            self.next_eval = (s.env_steps // self.cfg.eval.interval + 1) * self.cfg.eval.interval
         while s.env_steps < tc.env_steps:
             self.collect(min(tc.collect_steps_per_iter, -(-(tc.env_steps - s.env_steps) // self.cfg.env.num_envs)))
             self.train_owed()
