@@ -48,11 +48,13 @@ def wait_for_steps(run_dir: Path, steps: int, proc: subprocess.Popen, timeout: f
 
 @pytest.fixture
 def fake_slurm(tmp_path) -> dict:
-    """sbatch/srun/scontrol stand-ins on PATH: sbatch keeps the script it gets, scontrol logs its calls."""
+    """sbatch/srun/scontrol/sinfo/squeue stand-ins on PATH: sbatch keeps the script it gets, scontrol logs its
+    calls, sinfo shows one partition of 8-CPU, 64 GB, 4-GPU nodes and squeue says every job is pending."""
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     scripts = {"sbatch": f'cp "$1" {tmp_path}/submitted.sbatch\necho "Submitted batch job 4242"',
-               "srun": "exit 0", "scontrol": f'echo "$@" >> {tmp_path}/scontrol.log'}
+               "srun": "exit 0", "scontrol": f'echo "$@" >> {tmp_path}/scontrol.log',
+               "sinfo": 'echo "gpu*|8|65536|gpu:a100:4(S:0-1)"', "squeue": "echo PENDING"}
     for name, body in scripts.items():
         (bin_dir / name).write_text(f"#!/bin/bash\n{body}\n")
         (bin_dir / name).chmod(0o755)
@@ -270,3 +272,41 @@ def test_hydra_multirun_with_the_submitit_local_launcher(tmp_path):
     assert ran.returncode == 0, ran.stderr[-3000:]
     rows = status.collect_rows(out)
     assert [(r["run"], r["state"]) for r in rows] == [("0_nl1_s0", "done"), ("1_nl2_s0", "done")]
+
+
+def test_partition_nodes_and_the_defaults_they_give(tmp_path, monkeypatch, capsys):
+    from launch.backends import NodeSize, partition_nodes
+    from launch.manifest import LaunchError
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    lines = ["gpu*|16|128000|gpu:a100:4(S:0-1)", "gpu*|16|128000|gpu:2,shard:8", "cpu|2|4096|(null)"]
+    (bin_dir / "sinfo").write_text("#!/bin/bash\nprintf '%s\\n' " + " ".join(f"'{x}'" for x in lines) + "\n")
+    (bin_dir / "sinfo").chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    assert partition_nodes(None) == [NodeSize(16, 125.0, 4), NodeSize(16, 125.0, 2)]
+    assert partition_nodes("cpu") == [NodeSize(2, 4.0, 0)] and partition_nodes("nope") == []
+
+    def fit(*argv):
+        args, _ = sweep.parse_args(["--backend", "slurm", "--sweep-dir", str(tmp_path), *argv])
+        return sweep.fit_partition(args, args.cpus_per_job)
+
+    assert fit() == (1, 8) and fit("--partition", "cpu", "--mem-gb", "4") == (0, 2)
+    assert "partition cpu has no GPUs" in capsys.readouterr().out
+    for argv, message in [(["--partition", "cpu", "--mem-gb", "8"], "--mem-gb 8: the largest node of partition cpu"),
+                          (["--cpus-per-job", "32"], "--cpus-per-job 32: the largest node of the default partition"),
+                          (["--partition", "nope"], "--partition nope: sinfo lists no such partition")]:
+        with pytest.raises(LaunchError, match=re.escape(message)):
+            fit(*argv)
+
+
+def test_sbatch_refusals_become_one_line_naming_the_option():
+    from launch.backends import SlurmOptions, submission_error
+
+    options = SlurmOptions(partition="gpu", gpus_per_job=2)
+    err = submission_error("sbatch: error: Invalid generic resource (gres) specification\n", options)
+    assert str(err) == "sbatch refused the job array: Invalid generic resource (gres) specification " \
+                       "(check --gpus-per-job 2)"
+    err = submission_error("sbatch: error: invalid partition specified: gpu\nsbatch: error: Batch job submission "
+                           "failed: Invalid partition name specified", options)
+    assert "\n" not in str(err) and str(err).endswith("(check --partition gpu)")

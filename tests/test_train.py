@@ -78,3 +78,22 @@ def test_wandb_offline_logs_without_network(tmp_path):
     out = train(run, "train.env_steps=24", "eval.interval=24", "logging.wandb=offline")
     assert out.returncode == 0, out.stderr[-3000:]
     assert list((run / "wandb").glob("offline-run-*")), "wandb wrote no offline run"
+
+
+def test_evaluation_cut_off_by_a_signal_is_redone_on_resume(tmp_path):
+    """A signal during the evaluation at 32 saves a checkpoint at 32 whose eval rows never got written;
+    the resumed run must evaluate at 32 again, not skip ahead to the next multiple of eval.interval."""
+    import shutil
+
+    run = tmp_path / "run"
+    first = train(run, "eval.interval=16")
+    assert first.returncode == 0, first.stderr[-3000:]
+    evals = pd.read_csv(run / "metrics" / "eval.csv")
+    assert sorted(set(evals.env_steps)) == [16, 32, 40]
+    shutil.rmtree(run / "checkpoints" / "step_000000040")
+    (run / "checkpoints" / "latest").write_text("step_000000032")
+    evals[evals.env_steps < 32].to_csv(run / "metrics" / "eval.csv", index=False)
+    resumed = train(run, "eval.interval=16")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "[resume] step_000000032" in resumed.stdout
+    assert sorted(set(pd.read_csv(run / "metrics" / "eval.csv").env_steps)) == [16, 32, 40]
