@@ -5,8 +5,9 @@
 #   launch/slurm_local.sh stop DIR    # stop the daemons this script started in DIR (by their PIDs)
 #
 # Needs root and apt-get (Debian's slurmctld, slurmd, slurm-client and munge: Slurm 22.05). Everything
-# the cluster writes (config, state, spool, logs, PIDs) lives under DIR, munged's socket in a /tmp folder; the daemons run
-# in the foreground (-D) in the background of this shell, since the machine may have no service manager.
+# the cluster writes (config, state, spool, logs, PIDs) lives under DIR, munged's socket in a /tmp folder;
+# the daemons run in the foreground (-D) in the background of this shell, since the machine may have no
+# service manager.
 # The node is this host (`hostname -s`) with the CPUs and memory `slurmd -C` finds, in partition
 # `debug`. A requeued job waits AuthInfo's cred_expire (REQUEUE_HOLD_S, 30 here, Slurm's default 120)
 # before it may start again; `scontrol update JobId=<id> StartTime=now` releases it at once.

@@ -158,9 +158,9 @@ def test_preemption_during_an_evaluation_resumes_and_redoes_it(cluster, tmp_path
     saved = read(run_dir / "launch.json")
     assert saved["saved"] is True and 40 <= saved["env_steps"] < 80
     assert eval_points(run_dir) == []  # the signal cut the first evaluation short
-    release_requeued(cluster, job["job_id"])
     r = row(sweep_dir, "nl1_s0")
-    assert r["job_state"] in ("requeued (requeued 1x)", "running (requeued 1x)"), r
+    assert (r["state"], r["job_state"]) == ("requeued", "requeued (requeued 1x)"), r
+    release_requeued(cluster, job["job_id"])
     wait_for("the job to end", lambda: queue(cluster, job["job_id"]) == ("", ""), poll=1)
     r = row(sweep_dir, "nl1_s0")
     assert (r["state"], r["job_state"], r["env_steps"]) == ("done", "done (requeued 1x)", "80/80"), r
@@ -183,7 +183,7 @@ def test_time_limit_signal_checkpoints_requeues_and_resumes(cluster, tmp_path):
     wait_for("training", lambda: min((read(run_dir / "run.json").get("env_steps") or {"": 0}).values()) >= 8)
     pid = read(run_dir / "launch.json")["pid"]
     os.kill(pid, signal.SIGSTOP)
-    assert read(run_dir / "launch.json")["state"] == "running"
+    assert row(sweep_dir, "nl1_s0")["job_state"] == "running"
     wait_for("the time-limit signal", lambda: read(run_dir / "launch.json").get("state") == "requeued", timeout=90)
     saved = read(run_dir / "launch.json")
     assert saved["requeues"] == 1 and saved["saved"] is True and saved["env_steps"] >= 8
@@ -227,6 +227,7 @@ def test_killed_job_resumes_on_a_plain_rerun_and_an_external_requeue_is_counted(
              and int(latest.read_text().split("_")[1]) > checkpoint, timeout=180)
     sh("scontrol", "requeue", second, env=cluster)
     release_requeued(cluster, second)
+    wait_for("the requeued job to run", lambda: row(sweep_dir, "nl1_s0")["job_state"] == "running (requeued 1x)")
     wait_for("the job to end", lambda: queue(cluster, second) == ("", ""), poll=1, timeout=240)
     r = row(sweep_dir, "nl1_s0")
     assert (r["state"], r["job_state"], r["env_steps"]) == ("done", "done (requeued 1x)", "56/56"), r
