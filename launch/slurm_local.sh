@@ -26,16 +26,16 @@ host=$(hostname -s)
 fail() { echo "slurm_local: $*" >&2; exit 1; }
 
 stop() {
-    local name pid
-    for name in slurmd slurmctld munged; do
+    local name pid pids=()
+    for name in slurmd slurmctld munged; do  # all at once: each takes a second or two to exit
         [[ -f $dir/$name.pid ]] || continue
         pid=$(cat "$dir/$name.pid")
-        if kill -0 "$pid" 2>/dev/null; then
-            kill -TERM "$pid"
-            for _ in $(seq 50); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
-            kill -0 "$pid" 2>/dev/null && kill -KILL "$pid"
-        fi
+        kill -TERM "$pid" 2>/dev/null && pids+=("$pid")
         rm -f "$dir/$name.pid"
+    done
+    for pid in "${pids[@]}"; do
+        for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+        kill -KILL "$pid" 2>/dev/null || true
     done
     if [[ -f $dir/munge.dir ]]; then
         rm -rf "$(cat "$dir/munge.dir")" "$dir/munge.dir"
