@@ -117,9 +117,9 @@ def _check_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         p.error(f"--sbatch: expected KEY=VALUE, got {bad}")
 
 
-def _check_gpus(p: argparse.ArgumentParser, gpus: int) -> None:
+def _check_gpus(p: argparse.ArgumentParser, gpus: int | None) -> None:
     """A job runs one training process on one GPU: more GPUs per job would be allocated and never used."""
-    if gpus > 1:
+    if gpus is not None and gpus > 1:
         p.error(f"--gpus-per-job: {gpus} GPUs, but a sweep job runs one training process, which uses one GPU; "
                 "use 1 (the sweep's jobs run side by side), or torchrun for one run over several GPUs")
 
