@@ -221,6 +221,9 @@ def kernel_seconds(fn: Callable[[], object], device: torch.device, calls: int = 
 
     What is left of the call's busy time is everything else: elementwise ops, norms, indexing,
     copies, Python and dispatch. Kernel time over FLOPs says how fast the kernels themselves run.
+    On a CPU the profiler's op times are wall time, which a shared machine stretches by the waits
+    for a core; they are scaled by the profiled block's busy (CPU) time over its wall time, so the
+    result is in the same busy clock as the call's own time.
     """
     from torch.profiler import ProfilerActivity, profile
 
@@ -229,12 +232,15 @@ def kernel_seconds(fn: Callable[[], object], device: torch.device, calls: int = 
     for _ in range(warmup):
         fn()
     with profile(activities=activities) as prof:
+        wall, busy = time.perf_counter(), busy_time(device)
         for _ in range(calls):
             fn()
         sync(device)
+        wall, busy = time.perf_counter() - wall, busy_time(device) - busy
     micros = sum(_own_device_micros(e) if cuda else e.self_cpu_time_total
                  for e in prof.key_averages() if _is_kernel(e.key))
-    return micros / 1e6 / calls
+    stretch = 1.0 if cuda else min(1.0, busy / max(wall, 1e-9) / max(1, torch.get_num_threads()))
+    return micros * stretch / 1e6 / calls
 
 
 def efficiency(name: str, cost: CallCost, seconds: float, peak_gflop_per_s: float,
