@@ -116,6 +116,9 @@ class EnvConfig:
     dmc_action_repeat: int = 2
     dmc_episode_frames: int = 1_000  # 500 agent steps
     minatar_obs: MinAtarObs = MinAtarObs.planes
+    # VisualMatch (tasks/visual_match.py): distraction steps; an episode is memory_length + 16 steps, which the
+    # training window and the search context must hold (conf/experiment/visual_match.yaml derives them).
+    memory_length: int = 60
 
 
 @dataclass
@@ -188,6 +191,10 @@ class TrainConfig:
     target: TargetUpdate = TargetUpdate.soft
     target_momentum: float = 0.05
     hard_update_interval: int = 100
+    # The target model's pass for the n-step bootstrap values: off, it starts td_steps rows into the window (as
+    # LightZero's UniZero), so a bootstrap value never sees the window's first rows; on, it starts at the window's
+    # first row (+ td_steps steps of compute) and each value sees up to H steps, e.g. VisualMatch's colour.
+    bootstrap_from_window_start: bool = False
     latent_loss: LatentLoss = LatentLoss.group_kl
     latent_coef: float = 10.0
     reward_coef: float = 1.0
@@ -202,7 +209,10 @@ class TrainConfig:
     keep_checkpoints: int = 2  # newest saves kept; the older one is the fallback if the newest is damaged
     device: str = "auto"
     precision: Precision = Precision.auto
-    cpu_threads: int = 0  # torch CPU threads; 0: half the cores (1 on 2 cores, where 2 threads stall)
+    cpu_threads: int = 0  # torch CPU threads; 0: half this process's share of the allocated cores (run_setup)
+    tf32: bool = True  # fp32 matmuls and convolutions in TF32 on Ampere and newer GPUs; false: IEEE fp32
+    prefetch: bool = True  # on a GPU, gather and pin the next minibatch in a thread while the update runs
+    dist_timeout_s: float = 10800.0  # torchrun collectives; must outlast eval.max_wall_s and a checkpoint's writes
     seed: int = 0
     resume: bool = True  # continue from the run folder's checkpoint; false there is an error unless overwrite
     overwrite: bool = False  # with resume=false: move the folder's run into overwritten/<time>/, start afresh
@@ -217,6 +227,7 @@ class EvalConfig:
     interval: int = 20_000  # env steps per task
     episodes: int = 8  # per task
     max_episode_steps: int = 27_000  # agent steps (108k frames / frame skip 4)
+    max_wall_s: float = 3600.0  # an evaluation stops here, open episodes reporting their return so far; 0: no limit
 
 
 @dataclass
@@ -242,7 +253,7 @@ class Config:
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
                   "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe",
-                  "env.num_threads", "eval", "logging")
+                  "train.tf32", "train.prefetch", "train.dist_timeout_s", "env.num_threads", "eval", "logging")
 
 
 class ConfigError(ValueError):
@@ -266,7 +277,7 @@ _POSITIVE_INTS = {
     "eval.interval", "eval.episodes", "eval.max_episode_steps",
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
-                    "model.simnorm_temperature", "model.support_eps"}
+                    "model.simnorm_temperature", "model.support_eps", "train.dist_timeout_s"}
 _UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
                   "train.max_skipped_fraction", "train.sgd_momentum", "train.reanalyze_partition", "model.dropout"}
 
@@ -294,7 +305,7 @@ def validate(cfg: Any) -> None:
     for key in ("train.cpu_threads", "train.warmup_env_steps", "search.infer_context", "search.c1", "search.dirichlet_alpha",
                 "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
                 "train.reward_coef", "train.policy_coef", "train.value_coef",
-                "train.entropy_coef", "logging.progress_interval_s"):
+                "train.entropy_coef", "logging.progress_interval_s", "eval.max_wall_s"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     for key in ("train.adam_beta1", "train.adam_beta2"):
@@ -307,6 +318,9 @@ def validate(cfg: Any) -> None:
     if cfg.env.dmc_episode_frames % cfg.env.dmc_action_repeat:
         raise ConfigError("env.dmc_episode_frames", f"{cfg.env.dmc_episode_frames} is not a whole number of agent "
                           f"steps of env.dmc_action_repeat={cfg.env.dmc_action_repeat} frames")
+    if cfg.eval.max_wall_s and cfg.train.dist_timeout_s <= cfg.eval.max_wall_s:
+        raise ConfigError("train.dist_timeout_s", f"{cfg.train.dist_timeout_s} s does not outlast an evaluation "
+                          f"(eval.max_wall_s={cfg.eval.max_wall_s}): the other ranks wait that long at its gather")
     m = cfg.model
     if m.latent_dim % m.nhead:
         raise ConfigError("model.nhead", f"{m.nhead} does not divide model.latent_dim={m.latent_dim}")
@@ -339,8 +353,35 @@ def validate(cfg: Any) -> None:
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
     check_games(list(cfg.tasks.games))
+    _check_memory_context(cfg)
+    rows_per_slot = cfg.train.buffer_capacity // cfg.env.num_envs
+    if rows_per_slot < cfg.train.horizon + cfg.train.td_steps:
+        raise ConfigError("train.buffer_capacity", f"{cfg.train.buffer_capacity} rows over env.num_envs="
+                          f"{cfg.env.num_envs} slots leave {rows_per_slot} per slot, fewer than one window of "
+                          f"train.horizon + train.td_steps = {cfg.train.horizon + cfg.train.td_steps} rows")
     if cfg.train.overwrite and cfg.train.resume:
         raise ConfigError("train.overwrite", "only applies with train.resume=false (a resumed run is never replaced)")
     device = str(cfg.train.device)
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
         raise ConfigError("train.device", f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
+
+
+def _check_memory_context(cfg: Any) -> None:
+    """A VisualMatch suite needs its whole episode in the training window and in the search context."""
+    from unizero_mt.tasks.registry import GAMES
+    from unizero_mt.tasks.visual_match import episode_steps
+
+    if not any(GAMES[g].kind == "visual_match" for g in cfg.tasks.games):
+        return
+    memory = cfg.env.memory_length
+    if memory < 0:
+        raise ConfigError("env.memory_length", f"must be non-negative, got {memory}")
+    episode = episode_steps(memory)
+    if cfg.train.horizon < episode:
+        raise ConfigError("train.horizon", f"{cfg.train.horizon} steps cannot hold a VisualMatch episode of "
+                          f"env.memory_length + 16 = {episode} steps (the colour is seen at its first step); "
+                          "use +experiment=visual_match, which derives it")
+    if cfg.search.infer_context < episode - 1:
+        raise ConfigError("search.infer_context", f"{cfg.search.infer_context} context steps cannot reach back "
+                          f"over a VisualMatch episode of {episode} steps: at least {episode - 1}; use "
+                          "+experiment=visual_match, which derives it")

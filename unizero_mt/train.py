@@ -15,7 +15,6 @@ Rerunning in the same run folder resumes.
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 from contextlib import contextmanager
@@ -32,10 +31,12 @@ from omegaconf import DictConfig, OmegaConf
 from unizero_mt.checkpoint import Checkpoint, TrainState, read_checkpoint
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import RESUMABLE_KEYS, Config, ConfigError, ModelKind
+from unizero_mt.data.prefetch import Prefetcher
 from unizero_mt.data.replay import sample_balanced
 from unizero_mt.distributed import (
     Dist,
     GradientSum,
+    agree_run_stamp,
     all_true,
     barrier,
     gather_objects,
@@ -47,7 +48,7 @@ from unizero_mt.evaluate import evaluate
 from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
-from unizero_mt.precision import precision_choice
+from unizero_mt.precision import configure_cuda, precision_choice
 from unizero_mt.run_folder import (
     EVAL_COLUMNS,
     TRAIN_COLUMNS,
@@ -61,7 +62,16 @@ from unizero_mt.run_folder import (
     read_rows,
     write_text_atomic,
 )
-from unizero_mt.run_setup import build_learner, build_model, code_version, legal_actions, memory_plan, new_replay, resolve_device
+from unizero_mt.run_setup import (
+    build_learner,
+    build_model,
+    code_version,
+    default_cpu_threads,
+    legal_actions,
+    memory_plan,
+    new_replay,
+    resolve_device,
+)
 
 
 class TrainingDiverged(RuntimeError):
@@ -110,6 +120,9 @@ class Trainer:
                  f"{cfg.model.nlayer}, {self.params / 1e6:.2f}M parameters ({self.model.parameter_summary()}); "
                  f"{memory.describe(tc.buffer_capacity)}")
         self.log(f"[setup] precision {precision_choice(device, tc.precision)[1]}")
+        cuda_settings = configure_cuda(device, tc.tf32)
+        if cuda_settings:
+            self.log(f"[setup] {cuda_settings}")
         memory.check(cfg)
         self.ckpt: Checkpoint | None = None
         if start.resume_from is not None:
@@ -177,7 +190,10 @@ class Trainer:
         self.actor = Actor(self.model, cfg, self.legal, cfg.env.num_envs, training=True, seed=self.seed + s.env_steps,
                            tasks=self.own)
         self.eval_actor: Actor | None = None
-        self.next_eval = (s.env_steps // cfg.eval.interval + 1) * cfg.eval.interval
+        # from the last evaluation eval.csv holds: one a signal cut short is redone at the resume point
+        evaluated = [int(float(r["env_steps"])) for r in read_rows(self.folder.eval_file)]
+        last_eval = max((n for n in evaluated if n <= s.env_steps), default=0)
+        self.next_eval = (last_eval // cfg.eval.interval + 1) * cfg.eval.interval
         self.next_ckpt = (s.env_steps // tc.checkpoint_interval + 1) * tc.checkpoint_interval
         self.steps_at_start, self.last_print = s.env_steps, -float("inf")
         self.last_norm_mean = self.record.info["last_normalized_mean"] if self.record else None
@@ -188,6 +204,9 @@ class Trainer:
         """Algorithm 1 until every task has train.env_steps; returns the final evaluation's summary."""
         s, tc = self.state, self.cfg.train
         s.started = self.started = time.time()
+        if self.next_eval <= s.env_steps < tc.env_steps:  # resumed past an evaluation that did not finish
+            self.summary = self.evaluate()
+            self.next_eval = (s.env_steps // self.cfg.eval.interval + 1) * self.cfg.eval.interval
         while s.env_steps < tc.env_steps:
             self.collect(min(tc.collect_steps_per_iter, -(-(tc.env_steps - s.env_steps) // self.cfg.env.num_envs)))
             self.train_owed()
@@ -224,15 +243,22 @@ class Trainer:
         s, tc, learner = self.state, self.cfg.train, self.state.learner
         window = tc.horizon + tc.td_steps
         owed = updates_due(s.env_steps, tc.warmup_env_steps, tc.replay_ratio, learner.updates + learner.skipped)
-        if not owed or not all_true(all(r.num_windows(window).sum() > 0 for r in s.replays), self.ctx, self.device):
+        if not owed or not all_true(all(r.num_windows(window).sum() > 0 for r in s.replays), self.ctx):
             return
         progress = Progress("update", owed, "updates", self.cfg.logging.progress_interval_s, self.log)
         results = []
-        for i in range(owed):
-            results.append(learner.update(sample_balanced(s.replays, tc.task_batch_size, window, s.rng)))
-            progress.step(i + 1, f", skipped {learner.skipped_in_a_row} in a row")
-            if learner.skipped_in_a_row >= tc.max_skipped_updates:
-                break
+        gpu = self.device.type == "cuda"
+        s.batches = Prefetcher(lambda: sample_balanced(s.replays, tc.task_batch_size, window, s.rng), owed, s.rng,
+                               pin=gpu, background=gpu and tc.prefetch)
+        try:
+            for i, batch in enumerate(s.batches):
+                results.append(learner.update(batch))
+                progress.step(i + 1, f", skipped {learner.skipped_in_a_row} in a row")
+                if learner.skipped_in_a_row >= tc.max_skipped_updates:
+                    break
+        finally:
+            s.batches.close()
+            s.batches = None
         progress.finish(f"{len(results)} updates (skipped {sum(r.skipped for r in results)})")
         self.actor.context.clear()  # the weights changed: cached latents are stale
         rows = [row for part in gather_objects(train_rows(learner.updates, s.env_steps, s.games, results), self.ctx)
@@ -269,10 +295,19 @@ class Trainer:
             self.eval_actor = Actor(self.model, self.cfg, self.legal, ev.episodes, training=False,
                                     seed=self.seed + 10**6, tasks=self.own)
         progress = Progress("eval", ev.max_episode_steps, "steps", self.cfg.logging.progress_interval_s, self.log)
-        returns = evaluate(self.eval_actor, ev.max_episode_steps, s.search_rng,
-                           progress=lambda t, ended: progress.step(t, f", {ended}/{self.eval_actor.num_slots} "
-                                                                   "episodes ended"))
+        ended_at = [0, 0]  # steps, episodes ended
+
+        def on_step(t: int, ended: int) -> None:
+            ended_at[:] = t, ended
+            progress.step(t, f", {ended}/{self.eval_actor.num_slots} episodes ended")
+
+        started = time.monotonic()
+        returns = evaluate(self.eval_actor, ev.max_episode_steps, s.search_rng, progress=on_step,
+                           max_wall_s=ev.max_wall_s)
         progress.finish(f"{self.eval_actor.num_slots} episodes")
+        if ev.max_wall_s and time.monotonic() - started >= ev.max_wall_s and ended_at[1] < self.eval_actor.num_slots:
+            _warn(f"eval.max_wall_s: evaluation stopped after {ended_at[0]} steps, {ev.max_wall_s:.0f} s; "
+                  f"{self.eval_actor.num_slots - ended_at[1]} open episode(s) report their return so far")
         rows = [row for part in gather_objects(eval_rows(s.env_steps, returns, s.learner.updates, s.wall_time_s()),
                                                self.ctx) for row in part]
         result = eval_summary(rows)
@@ -315,7 +350,7 @@ def _lock(folder: RunFolder, ctx: Dist, device: torch.device) -> RunLock | None:
             lock = folder.lock().acquire()
         except RunFolderError as err:
             error = err
-    if not all_true(error is None, ctx, device):
+    if not all_true(error is None, ctx):
         raise error or RunFolderError(f"{folder.root}: rank 0 could not lock the run folder")
     if lock is not None and lock.takeover:
         _warn(f"{folder.root}: taking over the lock left by {describe_holder(lock.takeover)}, which has ended")
@@ -330,9 +365,9 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
     ``unizero_mt.distributed``); rank 0 writes the run folder.
     """
     tc = cfg.train
-    torch.set_num_threads(tc.cpu_threads or max(1, (os.cpu_count() or 2) // 2))
+    torch.set_num_threads(tc.cpu_threads or default_cpu_threads())
     device = resolve_device(tc.device)
-    ctx = init_from_env(device)
+    ctx = init_from_env(device, tc.dist_timeout_s)
     device = rank_device(device, ctx)
     folder = RunFolder(run_dir)
     lock = _lock(folder, ctx, device)
@@ -366,5 +401,6 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    agree_run_stamp()  # torchrun: every rank names its run folder from rank 0's start time
     preflight(sys.argv[1:])
     main()

@@ -84,7 +84,8 @@ class Learner:
         self.device = legal.device
         self.target_mode = TargetUpdate(cfg.train.target)
         self.target = model if self.target_mode is TargetUpdate.none else copy.deepcopy(model)
-        self.target.requires_grad_(self.target_mode is TargetUpdate.none)
+        # The target keeps requires_grad though it only runs under no_grad: autocast caches the bf16 copy of a
+        # weight that requires grad, so a whole reanalyze (one autocast region) casts each weight once, not per call.
         self.optimizer = make_optimizer(model, cfg.train)
         self.lr_at = LrSchedule.from_config(cfg.train)
         self.coef = LossCoefficients.from_config(cfg.train)
@@ -110,11 +111,16 @@ class Learner:
         h, n = self.train_cfg.horizon, self.train_cfg.td_steps
         self.target.eval()
         with self._autocast():
-            encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
-            target_latents = encoded[:, :h]  # rows 1..H
             actions = w.model_actions(self.target.continuous)
-            value_logits = self.target.forward_values(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h], w.task_ids,
-                                                      groups)
+            if self.train_cfg.bootstrap_from_window_start:  # rows 0..H+n-1: each value sees its last H steps
+                encoded = self.target.encode(w.frames[:, :h + n], w.task_ids, groups)
+                target_latents = encoded[:, 1:h + 1]  # rows 1..H
+                value_logits = self.target.forward_values(encoded, actions[:, :h + n], w.task_ids, groups)[:, n:]  # rows n..n+H-1
+            else:  # rows n..n+H-1 only
+                encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
+                target_latents = encoded[:, :h]  # rows 1..H
+                value_logits = self.target.forward_values(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h],
+                                                          w.task_ids, groups)
         bootstrap = self.target.support.to_scalar(value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
                                                   n, self.train_cfg.discount, h)

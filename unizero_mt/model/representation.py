@@ -8,6 +8,8 @@ see the observation itself:
   conv net of ``model/encoder.py``;
 * ``planes``: uint8 [C, 10, 10] (MinAtar's own state), C padded over the suite with a per-task
   channel mask, ``model/plane_encoder.py``;
+* ``views``: uint8 RGB [3, 5, 5] (VisualMatch's egocentric views), the three-conv encoder of the paper's
+  VisualMatch table, ``model/visual_match_encoder.py``;
 * ``vectors``: float [O] (DMControl), zero-padded with a per-task mask, the per-task MLP of
   ``model/padded_inputs.py``.
 
@@ -28,11 +30,14 @@ from unizero_mt.model.encoder import FRAME_SHAPE, Encoder
 from unizero_mt.model.latent_norm import LatentNormLayer
 from unizero_mt.model.padded_inputs import TaskDims, VectorEncoder
 from unizero_mt.model.plane_encoder import GRID, PlaneEncoder
+from unizero_mt.model.visual_match_encoder import VisualMatchEncoder
+from unizero_mt.tasks.visual_match import OBS_SHAPE as VIEW_SHAPE
 
 
 class ObsKind(str, Enum):
     frames = "frames"
     planes = "planes"
+    views = "views"
     vectors = "vectors"
 
 
@@ -41,12 +46,14 @@ class ObsSpec:
     """What one observation of a suite is, as the replay stores it and the encoder reads it."""
 
     kind: ObsKind
-    mask: Tensor | None  # planes: [T, C] channel mask; vectors: [T, O] entry mask; frames: None
+    mask: Tensor | None  # planes: [T, C] channel mask; vectors: [T, O] entry mask; frames, views: None
 
     @property
     def shape(self) -> tuple[int, ...]:
         if self.kind is ObsKind.frames:
             return FRAME_SHAPE
+        if self.kind is ObsKind.views:
+            return VIEW_SHAPE
         assert self.mask is not None
         width = int(self.mask.shape[1])
         return (width, GRID, GRID) if self.kind is ObsKind.planes else (width,)
@@ -59,11 +66,15 @@ class ObsSpec:
     @property
     def per_task(self) -> bool:
         """Whether encoding needs the rows' task ids (the masks are per task)."""
-        return self.kind is not ObsKind.frames
+        return self.kind not in (ObsKind.frames, ObsKind.views)
 
     @staticmethod
     def frames() -> ObsSpec:
         return ObsSpec(ObsKind.frames, None)
+
+    @staticmethod
+    def views() -> ObsSpec:
+        return ObsSpec(ObsKind.views, None)
 
     @staticmethod
     def planes(channels: list[int]) -> ObsSpec:
@@ -86,6 +97,8 @@ def build_representation(cfg: ModelConfig, spec: ObsSpec) -> nn.Module:
     norm = LatentNormLayer(cfg.latent_norm, cfg.simnorm_dim, cfg.simnorm_temperature)
     if spec.kind is ObsKind.frames:
         return Encoder(cfg, norm)
+    if spec.kind is ObsKind.views:
+        return VisualMatchEncoder(cfg, norm)
     assert spec.mask is not None
     if spec.kind is ObsKind.planes:
         return PlaneEncoder(spec.mask, cfg.plane_channels, cfg.latent_dim, norm)
