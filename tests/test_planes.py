@@ -31,9 +31,9 @@ def test_plane_encoder_shapes_and_parameter_count():
     assert spec.shape == (6, 10, 10) and spec.dtype == np.uint8 and spec.per_task
     encoder = build_representation(CFG, spec)
     assert isinstance(encoder, PlaneEncoder)
-    # conv 16 x 6 x 3 x 3 + 16 bias; linear (16 x 8 x 8) x 128 + 128
-    assert sum(p.numel() for p in encoder.parameters()) == 16 * 6 * 9 + 16 + 1024 * 128 + 128 == 132_080
-    assert plane_encoder_cost(6, 16, 128)[0] == 132_080
+    # conv 16 x 6 x 3 x 3 + 16 bias; feature norm 2 x 16; linear (16 x 8 x 8) x 128 + 128
+    assert sum(p.numel() for p in encoder.parameters()) == 16 * 6 * 9 + 16 + 32 + 1024 * 128 + 128 == 132_112
+    assert plane_encoder_cost(6, 16, 128)[0] == 132_112
     task_ids = torch.tensor([0, 1, 1])
     z = encoder(planes(3, 5), task_ids)
     assert z.shape == (3, 5, 128)
@@ -75,7 +75,7 @@ def test_world_model_encodes_planes_per_task():
     assert out.next_latents.shape == (2, 3, 128) and out.policy_logits.shape == (2, 3, 6)
     with pytest.raises(ValueError, match="pass task_ids"):
         model.encode(obs)
-    assert model.num_parameters()["encoder"] == 132_080
+    assert model.num_parameters()["encoder"] == 132_112
 
 
 def test_replay_and_its_checkpoint_round_trip_planes():

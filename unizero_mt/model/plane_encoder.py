@@ -1,13 +1,18 @@
 """MinAtar's own observations: [C, 10, 10] boolean planes -> normalized latent z of size D.
 
 The network is the one MinAtar's baselines use (Young & Tian 2019): one 3x3 convolution of
-``model.plane_channels`` (16) filters without padding (10x10 -> 8x8), ReLU, then one linear layer,
-here straight into the latent (D units; 128 in the CPU presets, MinAtar's hidden width) and the
-latent normalization (SimNorm). A 10x10 grid needs no downsampling: every cell is one object, and
-one 3x3 layer already sees an object's neighbours. With 16 filters and D = 128 it has 132,080
-parameters and does 0.37 MFLOP per observation at C = 6 (Breakout + SpaceInvaders), 132,656 and
-0.45 MFLOP at C = 10 (all five games); the 64x64 frame encoder at 16 channels does 9.0 MFLOP.
-``plane_encoder_cost`` gives both numbers for any size.
+``model.plane_channels`` (16) filters without padding (10x10 -> 8x8), ReLU, and one linear layer, here
+straight into the latent (D units; 128 in the CPU presets, MinAtar's hidden width) and the latent
+normalization (SimNorm). A 10x10 grid needs no downsampling: every cell is one object, and one 3x3
+layer already sees an object's neighbours. One addition: a LayerNorm over the conv's [F, 8, 8]
+features before the ReLU (``GroupNorm(1, F)``; the frame encoder normalizes its conv features too).
+Planes are sparse 0/1 maps; without it the latent's logits came out ~10x smaller than the frame
+encoder's (std 0.09 against 0.87 at init), the SimNorm groups stayed near uniform (next-latent loss
+~0.01), and both seeds of ``minatar_cpu`` were at or below random at 5,000 env steps.
+
+With 16 filters and D = 128 it has 132,112 parameters and does 0.37 MFLOP per observation at C = 6
+(Breakout + SpaceInvaders; 132,688 and 0.45 MFLOP at C = 10, all five games); the 64x64 frame encoder
+at 16 channels does 9.0 MFLOP. ``plane_encoder_cost`` gives both numbers for any size.
 
 Games differ in their channel counts (4 to 10); a suite's planes are zero-padded to its widest game
 and each task keeps a channel mask [T, C]. Channels outside a row's mask are replaced by 0 with
@@ -30,7 +35,7 @@ KERNEL = 3
 def plane_encoder_cost(channels: int, filters: int, latent_dim: int) -> tuple[int, int]:
     """(parameters, FLOPs per observation; a multiply-add counts 2) of ``PlaneEncoder``."""
     side = GRID - KERNEL + 1
-    conv_params = filters * channels * KERNEL * KERNEL + filters
+    conv_params = filters * channels * KERNEL * KERNEL + filters + 2 * filters  # with the norm's scale and shift
     proj_params = filters * side * side * latent_dim + latent_dim
     flops = 2 * side * side * filters * channels * KERNEL * KERNEL + 2 * filters * side * side * latent_dim
     return conv_params + proj_params, flops
@@ -45,6 +50,7 @@ class PlaneEncoder(nn.Module):
         self.register_buffer("channel_mask", channel_mask.clone(), persistent=False)  # [T, C]
         self.channels = channel_mask.shape[1]
         self.conv = nn.Conv2d(self.channels, filters, kernel_size=KERNEL)
+        self.feature_norm = nn.GroupNorm(1, filters)  # LayerNorm over the [F, 8, 8] map
         side = GRID - KERNEL + 1
         self.proj = nn.Linear(filters * side * side, latent_dim)
         self.norm = norm
@@ -58,5 +64,5 @@ class PlaneEncoder(nn.Module):
         lead = planes.shape[:-3]
         mask = self.channel_mask[task_ids].view(task_ids.shape[0], *([1] * (len(lead) - 1)), self.channels, 1, 1)
         x = torch.where(mask, planes.to(torch.float32), torch.zeros((), device=planes.device))
-        h = F.relu(self.conv(x.reshape(-1, self.channels, GRID, GRID)))  # [N, F, 8, 8]
+        h = F.relu(self.feature_norm(self.conv(x.reshape(-1, self.channels, GRID, GRID))))  # [N, F, 8, 8]
         return self.norm(self.proj(h.flatten(1))).view(*lead, -1)  # [B, *S, D]

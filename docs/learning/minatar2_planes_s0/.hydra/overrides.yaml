@@ -1,2 +1,0 @@
-- +experiment=minatar_cpu
-- train.seed=0
