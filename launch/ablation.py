@@ -14,7 +14,7 @@ default            (none)                              the defaults: group_kl, b
 latent_l2_sum      train.latent_loss=l2_sum            the paper's eq. 3 as written: squared L2, summed
 latent_mse         train.latent_loss=mse               the earlier default: squared error, mean over dims
 adam_beta2_0.999   train.adam_beta2=0.999              AdamW's usual beta2 (LightZero/nanoGPT use 0.95)
-reanalyze_off      train.reanalyze_interval=0          no buffer reanalyze
+reanalyze_off      train.reanalyze_freq=0              no buffer reanalyze
 =================  ==================================  =================================================
 
 The rotary positions with a sliding window have no switch: the search's unbounded depth relies on them
@@ -40,7 +40,7 @@ ARMS: dict[str, list[str]] = {
     "latent_l2_sum": ["train.latent_loss=l2_sum"],
     "latent_mse": ["train.latent_loss=mse"],
     "adam_beta2_0.999": ["train.adam_beta2=0.999"],
-    "reanalyze_off": ["train.reanalyze_interval=0"],
+    "reanalyze_off": ["train.reanalyze_freq=0"],
 }
 
 

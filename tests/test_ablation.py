@@ -14,7 +14,7 @@ def test_ablation_plans_one_change_per_arm_for_every_seed(tmp_path):
         assert len(extra) <= 1, entry.overrides  # one default changed at a time
         changes.setdefault(tuple(extra), set()).add(entry.seed)
     assert changes == {(): {0, 1, 2}, ("train.latent_loss=l2_sum",): {0, 1, 2}, ("train.latent_loss=mse",): {0, 1, 2},
-                       ("train.adam_beta2=0.999",): {0, 1, 2}, ("train.reanalyze_interval=0",): {0, 1, 2}}
+                       ("train.adam_beta2=0.999",): {0, 1, 2}, ("train.reanalyze_freq=0",): {0, 1, 2}}
 
 
 def test_ablation_dry_run_writes_a_manifest_that_a_rerun_reuses(tmp_path):

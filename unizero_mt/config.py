@@ -96,6 +96,9 @@ class EnvConfig:
     dmc_action_repeat: int = 2
     dmc_episode_frames: int = 1_000  # 500 agent steps
     minatar_obs: MinAtarObs = MinAtarObs.planes
+    # VisualMatch (tasks/visual_match.py): distraction steps; an episode is memory_length + 16 steps, which the
+    # training window and the search context must hold (conf/experiment/visual_match.yaml derives them).
+    memory_length: int = 60
 
 
 @dataclass
@@ -116,6 +119,9 @@ class ModelConfig:
     heads: HeadSharing = HeadSharing.per_task
     support_bins: int = 101  # value/reward categorical support (-50..50 after h(x))
     support_eps: float = 0.001
+    # Continuous actions' Gaussian log-std floor (model/gaussian_policy.py): LightZero's -20 lets a node's K samples
+    # collapse to one action; -5 keeps them apart (std >= 0.0067)
+    policy_log_std_min: float = -5.0
 
 
 @dataclass
@@ -148,13 +154,20 @@ class TrainConfig:
     adam_beta2: float = 0.95
     grad_clip: float = 5.0
     replay_ratio: float = 0.25  # updates per env step of each task (400k steps per task -> 100k updates)
-    # Buffer reanalyze (learn/reanalyze.py), the paper's "buffer reanalyze frequency 1/50" as LightZero runs it:
-    reanalyze_interval: int = 2000  # updates between reanalyses (50 collect iterations of 40 updates); 0: off
+    # Buffer reanalyze (learn/reanalyze.py). The paper's "buffer reanalyze frequency" (1/50 Atari, 0 DMC) counts
+    # reanalyses per collect phase, as LightZero's buffer_reanalyze_freq: one phase is collect_steps_per_iter
+    # batched env steps and the updates they owe, so 1/50 is one reanalysis after every 50th phase. A phase here
+    # (400 steps x 8 envs = 3,200 env steps per task, 800 updates) is 20x LightZero Atari's (160 env steps).
+    reanalyze_freq: float = 1 / 50  # reanalyses per collect phase: 0 (off) or 1/n for a whole n
     reanalyze_batch_size: int = 160  # windows of H steps re-searched per task each time
     reanalyze_partition: float = 0.75  # drawn from this oldest fraction of each env slot's stored rows
     target: TargetUpdate = TargetUpdate.soft
     target_momentum: float = 0.05
     hard_update_interval: int = 100
+    # The target model's pass for the n-step bootstrap values: off, it starts td_steps rows into the window (as
+    # LightZero's UniZero), so a bootstrap value never sees the window's first rows; on, it starts at the window's
+    # first row (+ td_steps steps of compute) and each value sees up to H steps, e.g. VisualMatch's colour.
+    bootstrap_from_window_start: bool = False
     latent_loss: LatentLoss = LatentLoss.group_kl
     latent_coef: float = 10.0
     reward_coef: float = 1.0
@@ -168,11 +181,16 @@ class TrainConfig:
     keep_checkpoints: int = 2  # newest saves kept; the older one is the fallback if the newest is damaged
     device: str = "auto"
     precision: Precision = Precision.auto
-    cpu_threads: int = 0  # torch CPU threads; 0: half the cores (1 on 2 cores, where 2 threads stall)
+    cpu_threads: int = 0  # torch CPU threads; 0: half this process's share of the allocated cores (run_setup)
+    tf32: bool = True  # fp32 matmuls and convolutions in TF32 on Ampere and newer GPUs; false: IEEE fp32
+    prefetch: bool = True  # on a GPU, gather and pin the next minibatch in a thread while the update runs
+    dist_timeout_s: float = 10800.0  # torchrun collectives; must outlast eval.max_wall_s and a checkpoint's writes
     seed: int = 0
     resume: bool = True  # continue from the run folder's checkpoint; false there is an error unless overwrite
     overwrite: bool = False  # with resume=false: move the folder's run into overwritten/<time>/, start afresh
     max_skipped_updates: int = 100  # consecutive non-finite updates after which the run stops as diverged
+    # At its end a run is also diverged if its last update was skipped, or more than this fraction of its updates.
+    max_skipped_fraction: float = 0.5
     allow_oversubscribe: bool = False  # start even when replay + model need more RAM than is available
 
 
@@ -181,6 +199,7 @@ class EvalConfig:
     interval: int = 20_000  # env steps per task
     episodes: int = 8  # per task
     max_episode_steps: int = 27_000  # agent steps (108k frames / frame skip 4)
+    max_wall_s: float = 3600.0  # an evaluation stops here, open episodes reporting their return so far; 0: no limit
 
 
 @dataclass
@@ -205,7 +224,8 @@ class Config:
 # since the checkpoint's model, tasks, replay and learning schedule were built from the saved values.
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
-                  "train.max_skipped_updates", "train.allow_oversubscribe", "env.num_threads", "eval", "logging")
+                  "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe",
+                  "train.tf32", "train.prefetch", "train.dist_timeout_s", "env.num_threads", "eval", "logging")
 
 
 class ConfigError(ValueError):
@@ -230,8 +250,9 @@ _POSITIVE_INTS = {
     "eval.interval", "eval.episodes", "eval.max_episode_steps",
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
-                    "model.simnorm_temperature", "model.support_eps"}
+                    "model.simnorm_temperature", "model.support_eps", "train.dist_timeout_s"}
 _UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
+                  "train.max_skipped_fraction",
                   "train.reanalyze_partition", "model.dropout"}
 
 
@@ -257,16 +278,23 @@ def validate(cfg: Any) -> None:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
     for key in ("train.cpu_threads", "train.warmup_env_steps", "search.c1", "search.dirichlet_alpha",
                 "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
-                "train.reanalyze_interval", "train.reward_coef", "train.policy_coef", "train.value_coef",
-                "train.entropy_coef", "logging.progress_interval_s"):
+                "train.reward_coef", "train.policy_coef", "train.value_coef",
+                "train.entropy_coef", "logging.progress_interval_s", "eval.max_wall_s"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
     for key in ("train.adam_beta1", "train.adam_beta2"):
         if not 0 <= _get(cfg, key) < 1:
             raise ConfigError(key, f"must be in [0, 1), got {_get(cfg, key)}")
+    freq = cfg.train.reanalyze_freq
+    if freq != 0 and not (0 < freq <= 1 and abs(round(1 / freq) * freq - 1) < 1e-9):
+        raise ConfigError("train.reanalyze_freq", f"reanalyses per collect phase must be 0 (off) or 1/n for a whole "
+                          f"n (one reanalysis every n phases), got {freq}")
     if cfg.env.dmc_episode_frames % cfg.env.dmc_action_repeat:
         raise ConfigError("env.dmc_episode_frames", f"{cfg.env.dmc_episode_frames} is not a whole number of agent "
                           f"steps of env.dmc_action_repeat={cfg.env.dmc_action_repeat} frames")
+    if cfg.eval.max_wall_s and cfg.train.dist_timeout_s <= cfg.eval.max_wall_s:
+        raise ConfigError("train.dist_timeout_s", f"{cfg.train.dist_timeout_s} s does not outlast an evaluation "
+                          f"(eval.max_wall_s={cfg.eval.max_wall_s}): the other ranks wait that long at its gather")
     m = cfg.model
     if m.latent_dim % m.nhead:
         raise ConfigError("model.nhead", f"{m.nhead} does not divide model.latent_dim={m.latent_dim}")
@@ -275,6 +303,9 @@ def validate(cfg: Any) -> None:
     if cfg.train.latent_loss == LatentLoss.group_kl and m.latent_norm not in (LatentNorm.simnorm, LatentNorm.softmax):
         raise ConfigError("train.latent_loss", f"group_kl compares distributions: it needs model.latent_norm "
                           f"simnorm or softmax, got {LatentNorm(m.latent_norm).value} (use mse or cosine)")
+    if not m.policy_log_std_min < 2.0:
+        raise ConfigError("model.policy_log_std_min",
+                          f"must be below the log-std ceiling 2, got {m.policy_log_std_min}")
     if m.support_bins % 2 == 0:
         raise ConfigError("model.support_bins", f"must be odd (symmetric around 0), got {m.support_bins}")
     if (m.latent_dim // m.nhead) % 2:
@@ -290,8 +321,35 @@ def validate(cfg: Any) -> None:
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
     check_games(list(cfg.tasks.games))
+    _check_memory_context(cfg)
+    rows_per_slot = cfg.train.buffer_capacity // cfg.env.num_envs
+    if rows_per_slot < cfg.train.horizon + cfg.train.td_steps:
+        raise ConfigError("train.buffer_capacity", f"{cfg.train.buffer_capacity} rows over env.num_envs="
+                          f"{cfg.env.num_envs} slots leave {rows_per_slot} per slot, fewer than one window of "
+                          f"train.horizon + train.td_steps = {cfg.train.horizon + cfg.train.td_steps} rows")
     if cfg.train.overwrite and cfg.train.resume:
         raise ConfigError("train.overwrite", "only applies with train.resume=false (a resumed run is never replaced)")
     device = str(cfg.train.device)
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
         raise ConfigError("train.device", f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
+
+
+def _check_memory_context(cfg: Any) -> None:
+    """A VisualMatch suite needs its whole episode in the training window and in the search context."""
+    from unizero_mt.tasks.registry import GAMES
+    from unizero_mt.tasks.visual_match import episode_steps
+
+    if not any(GAMES[g].kind == "visual_match" for g in cfg.tasks.games):
+        return
+    memory = cfg.env.memory_length
+    if memory < 0:
+        raise ConfigError("env.memory_length", f"must be non-negative, got {memory}")
+    episode = episode_steps(memory)
+    if cfg.train.horizon < episode:
+        raise ConfigError("train.horizon", f"{cfg.train.horizon} steps cannot hold a VisualMatch episode of "
+                          f"env.memory_length + 16 = {episode} steps (the colour is seen at its first step); "
+                          "use +experiment=visual_match, which derives it")
+    if cfg.search.infer_context < episode - 1:
+        raise ConfigError("search.infer_context", f"{cfg.search.infer_context} context steps cannot reach back "
+                          f"over a VisualMatch episode of {episode} steps: at least {episode - 1}; use "
+                          "+experiment=visual_match, which derives it")

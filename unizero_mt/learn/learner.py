@@ -84,14 +84,15 @@ class Learner:
         self.device = legal.device
         self.target_mode = TargetUpdate(cfg.train.target)
         self.target = model if self.target_mode is TargetUpdate.none else copy.deepcopy(model)
-        self.target.requires_grad_(self.target_mode is TargetUpdate.none)
+        # The target keeps requires_grad though it only runs under no_grad: autocast caches the bf16 copy of a
+        # weight that requires grad, so a whole reanalyze (one autocast region) casts each weight once, not per call.
         self.optimizer = make_optimizer(model, cfg.train)
         self.coef = LossCoefficients.from_config(cfg.train)
         self.latent_spec = LatentLossSpec.from_config(cfg)
         self.updates = 0  # optimizer steps taken
         self.skipped = 0  # non-finite updates, all told
         self.skipped_in_a_row = 0  # since the last finite one: the divergence test
-        self.reanalyzed = 0  # reanalyses due so far: updates // train.reanalyze_interval, once done
+        self.phases = 0  # collect phases so far (calls of maybe_reanalyze): the reanalyze schedule
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
         self.timer: StageTimer | None = None  # benchmarks install one (``install_timer``) to split an update's time
 
@@ -109,11 +110,16 @@ class Learner:
         h, n = self.train_cfg.horizon, self.train_cfg.td_steps
         self.target.eval()
         with self._autocast():
-            encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
-            target_latents = encoded[:, :h]  # rows 1..H
             actions = w.model_actions(self.target.continuous)
-            value_logits = self.target.forward_values(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h], w.task_ids,
-                                                      groups)
+            if self.train_cfg.bootstrap_from_window_start:  # rows 0..H+n-1: each value sees its last H steps
+                encoded = self.target.encode(w.frames[:, :h + n], w.task_ids, groups)
+                target_latents = encoded[:, 1:h + 1]  # rows 1..H
+                value_logits = self.target.forward_values(encoded, actions[:, :h + n], w.task_ids, groups)[:, n:]
+            else:  # rows n..n+H-1 only
+                encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
+                target_latents = encoded[:, :h]  # rows 1..H
+                value_logits = self.target.forward_values(encoded[:, n - 1:n - 1 + h], actions[:, n:n + h],
+                                                          w.task_ids, groups)
         bootstrap = self.target.support.to_scalar(value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
                                                   n, self.train_cfg.discount, h)
@@ -174,12 +180,12 @@ class Learner:
 
     def maybe_reanalyze(self, replays: list[TaskReplay], rng: np.random.Generator,
                         generator: torch.Generator) -> int:
-        """Buffer reanalyze with the target model once every ``train.reanalyze_interval`` updates (call
-        once per collect phase); returns the policy rows written back (0 when none was due)."""
-        interval = self.train_cfg.reanalyze_interval
-        if interval == 0 or self.updates // interval == self.reanalyzed:
+        """Call once per collect phase, after its updates: buffer reanalyze with the target model after
+        every 1 / ``train.reanalyze_freq``-th phase; returns the policy rows written back (0 when none was due)."""
+        self.phases += 1
+        freq = self.train_cfg.reanalyze_freq
+        if freq == 0 or self.phases % round(1 / freq):
             return 0
-        self.reanalyzed = self.updates // interval
         with stage(self.timer, "reanalyze"), self._autocast():
             return reanalyze_buffer(self.target, replays, self.legal, self.cfg, rng, generator)
 
@@ -195,7 +201,8 @@ class Learner:
 
     def state_dict(self) -> dict:
         return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "updates": self.updates, "skipped": self.skipped, "skipped_in_a_row": self.skipped_in_a_row}
+                "updates": self.updates, "skipped": self.skipped, "skipped_in_a_row": self.skipped_in_a_row,
+                "phases": self.phases}
 
     def load_state_dict(self, state: dict) -> None:
         self.target.load_state_dict(state["target"])
@@ -203,8 +210,7 @@ class Learner:
         self.updates = state["updates"]
         self.skipped = state["skipped"]
         self.skipped_in_a_row = state.get("skipped_in_a_row", 0)
-        interval = self.train_cfg.reanalyze_interval
-        self.reanalyzed = self.updates // interval if interval else 0  # a checkpoint follows a phase's reanalyze
+        self.phases = state.get("phases", 0)  # a checkpoint follows a phase's reanalyze; older ones did not count
 
 
 def updates_due(env_steps_per_task: int, warmup: int, replay_ratio: float, done: int) -> int:
