@@ -108,7 +108,7 @@ def test_replay_and_its_checkpoint_round_trip_planes():
 TINY = ["tasks=minatar2", "+experiment=smoke", "train.env_steps=40", "train.warmup_env_steps=16",
         "train.collect_steps_per_iter=4", "train.checkpoint_interval=20", "eval.interval=40", "eval.episodes=1",
         "eval.max_episode_steps=10", "train.replay_ratio=0.25", "train.task_batch_size=2",
-        "logging.progress_interval_s=0", "train.reanalyze_interval=4", "train.reanalyze_batch_size=1"]
+        "logging.progress_interval_s=0", "train.reanalyze_freq=0.5", "train.reanalyze_batch_size=1"]
 
 
 def train(run_dir, *overrides):
