@@ -115,7 +115,7 @@ class Learner:
             if self.train_cfg.bootstrap_from_window_start:  # rows 0..H+n-1: each value sees its last H steps
                 encoded = self.target.encode(w.frames[:, :h + n], w.task_ids, groups)
                 target_latents = encoded[:, 1:h + 1]  # rows 1..H
-                value_logits = self.target.forward_values(encoded, actions[:, :h + n], w.task_ids, groups)[:, n:]  # rows n..n+H-1
+                value_logits = self.target.forward_values(encoded, actions[:, :h + n], w.task_ids, groups)[:, n:]
             else:  # rows n..n+H-1 only
                 encoded = self.target.encode(w.frames[:, 1:h + n], w.task_ids, groups)  # rows 1..H+n-1, each once
                 target_latents = encoded[:, :h]  # rows 1..H

@@ -68,7 +68,7 @@ train:
   buffer_capacity: 20000
   warmup_env_steps: 1000
   collect_steps_per_iter: 25
-  checkpoint_interval: 10000
+  checkpoint_interval: 2500
   keep_checkpoints: 2
   device: cpu
   precision: auto
