@@ -52,7 +52,8 @@ def test_train_bench_split_covers_the_update(suite):
     cfg = compose([suite, "+experiment=smoke", "train.task_batch_size=2", "train.device=cpu"])
     numbers = measure_train(cfg, torch.device("cpu"), 3, 1)
     stages = {k: numbers[f"split_{k}_s"] for k in SPLIT}
-    assert all(v > 0 for k, v in stages.items() if k != "sample"), stages  # every stage ran and was timed
+    # Every stage ran and was timed; "dynamics" is MuZero's unroll, which a UniZero update does not have.
+    assert stages["dynamics"] == 0 and all(v > 0 for k, v in stages.items() if k not in ("sample", "dynamics")), stages
     total = numbers["split_update_s"]
     # The named stages hold most of it: at this tiny size the glue between them reached 27% under load
     # (dmc3); at the presets 1-9% (docs/bench/tier/run1).
