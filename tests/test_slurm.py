@@ -201,7 +201,8 @@ def test_killed_job_resumes_on_a_plain_rerun_and_an_external_requeue_is_counted(
     """USR2 to the batch shell kills it (the job FAILS, nothing saved); rerunning the sweep command resumes
     from the periodic checkpoint. Then ``scontrol requeue`` restarts the new job behind submitit's back."""
     sweep_dir = tmp_path / "sweep"
-    overrides = [*BASE, "train.env_steps=56", "eval.interval=1000", "eval.max_episode_steps=10",
+    # Long enough that an idle machine cannot finish the run between its first checkpoint and the kill.
+    overrides = [*BASE, "train.env_steps=240", "eval.interval=1000", "eval.max_episode_steps=10",
                  "train.checkpoint_interval=16"]
     args = [*RESOURCES, "--seeds", "0"]
     submitted = sweep(cluster, sweep_dir, *args, overrides=overrides)
@@ -230,7 +231,7 @@ def test_killed_job_resumes_on_a_plain_rerun_and_an_external_requeue_is_counted(
     wait_for("the requeued job to run", lambda: row(sweep_dir, "nl1_s0")["job_state"] == "running (requeued 1x)")
     wait_for("the job to end", lambda: queue(cluster, second) == ("", ""), poll=1, timeout=240)
     r = row(sweep_dir, "nl1_s0")
-    assert (r["state"], r["job_state"], r["env_steps"]) == ("done", "done (requeued 1x)", "56/56"), r
+    assert (r["state"], r["job_state"], r["env_steps"]) == ("done", "done (requeued 1x)", "240/240"), r
     events = read(run_dir / "launch.json")["events"]
     assert [(e["state"], e.get("job_id"), e.get("requeues")) for e in events if e["state"] == "running"] == [
         ("running", first, 0), ("running", second, 0), ("running", second, 1)]
