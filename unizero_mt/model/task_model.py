@@ -26,6 +26,7 @@ from unizero_mt.model.latent_norm import LatentNormLayer
 from unizero_mt.model.padded_inputs import ActionEmbedding, TaskDims
 from unizero_mt.model.representation import ObsKind, ObsSpec, build_representation
 from unizero_mt.model.support import Support
+from unizero_mt.search.interface import NodeEval, SampledNodeEval
 
 Policy = Tensor | Gaussian  # logits [.., A] (discrete) or a tanh-Gaussian over the padded action [.., A]
 
@@ -106,6 +107,13 @@ class TaskModel(nn.Module):
                 raise ValueError("a continuous-action model embeds actions per task: pass task_ids")
             return self.action_embedding(actions.float(), task_ids, self.input_groups(task_ids, groups))
         return self.action_embedding(actions)
+
+    def node_eval(self, reward: Tensor, policy: Policy, value_logits: Tensor) -> NodeEval | SampledNodeEval:
+        """What the search reads of freshly evaluated nodes: reward [R], the policy and the value's expectation."""
+        value = self.support.to_scalar(value_logits)
+        if isinstance(policy, Gaussian):
+            return SampledNodeEval(reward=reward, policy=policy, value=value)
+        return NodeEval(reward=reward, prior_logits=policy, value=value)
 
     def decide(self, h: Tensor, task_ids: Tensor, groups: TaskGroups) -> tuple[Policy, Tensor]:
         """Decision head at h [B, *S, D]: policy (logits [B, *S, A] or a Gaussian) and value logits [B, *S, bins]."""

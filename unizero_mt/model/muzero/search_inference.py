@@ -11,18 +11,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.heads import TaskGroups
 from unizero_mt.model.muzero.model import MuZeroModel
-from unizero_mt.model.task_model import Policy
 from unizero_mt.search.interface import NodeEval, SampledNodeEval, tree_size
-
-
-def _node_eval(model: MuZeroModel, reward: Tensor, policy: Policy, value_logits: Tensor) -> NodeEval | SampledNodeEval:
-    value = model.support.to_scalar(value_logits)
-    if isinstance(policy, Gaussian):
-        return SampledNodeEval(reward=reward, policy=policy, value=value)
-    return NodeEval(reward=reward, prior_logits=policy, value=value)
 
 
 class LatentSession:
@@ -47,7 +38,7 @@ class LatentSession:
                                             self.in_groups)  # [R, D], [R, bins]
         self.latents[self.rows, node] = latent.to(self.latents.dtype)
         policy, value_logits = m.predict(latent, self.task_ids, self.groups)
-        return _node_eval(m, m.support.to_scalar(reward_logits.float()), policy, value_logits)
+        return m.node_eval(m.support.to_scalar(reward_logits.float()), policy, value_logits)
 
 
 @torch.no_grad()
@@ -58,5 +49,5 @@ def start_latent_search(model: MuZeroModel, obs: Tensor, task_ids: Tensor, num_s
     groups = model.task_groups(task_ids) if groups is None else groups
     z = model.encode(obs, task_ids, model.input_groups(task_ids, groups))  # [R, D]
     policy, value_logits = model.predict(z, task_ids, groups)
-    root = _node_eval(model, torch.zeros(z.shape[0], device=z.device), policy, value_logits)
+    root = model.node_eval(torch.zeros(z.shape[0], device=z.device), policy, value_logits)
     return LatentSession(model, z, task_ids, groups, tree_size(num_simulations)), root, z

@@ -37,10 +37,9 @@ import torch
 from torch import Tensor
 
 from unizero_mt.model.context import Context
-from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.heads import TaskGroups
 from unizero_mt.model.unizero.transformer import in_window
-from unizero_mt.model.unizero.world_model import Policy, WorldModel
+from unizero_mt.model.unizero.world_model import WorldModel
 from unizero_mt.search import interface
 from unizero_mt.search.interface import NodeEval, SampledNodeEval, tree_size
 
@@ -51,13 +50,6 @@ def _compute_dtype(model: WorldModel, device: torch.device) -> torch.dtype:
     if torch.is_autocast_enabled(device.type):
         return torch.get_autocast_dtype(device.type)
     return next(model.transformer.parameters()).dtype
-
-
-def _node_eval(model: WorldModel, reward: Tensor, policy: Policy, value_logits: Tensor) -> NodeEval | SampledNodeEval:
-    value = model.support.to_scalar(value_logits)
-    if isinstance(policy, Gaussian):
-        return SampledNodeEval(reward=reward, policy=policy, value=value)
-    return NodeEval(reward=reward, prior_logits=policy, value=value)
 
 
 @torch.no_grad()
@@ -90,7 +82,7 @@ def start_search(model: WorldModel, frames: Tensor, task_ids: Tensor, context: C
     positions = torch.arange(context_tokens, device=z.device)
     h = model.transformer(tokens, positions, cache)  # [R, 2C+1, D], causal; right padding is never attended
     policy, value_logits = model.decide(h[rows, 2 * context.length], task_ids, groups)
-    root = _node_eval(model, torch.zeros(roots, device=z.device), policy, value_logits)
+    root = model.node_eval(torch.zeros(roots, device=z.device), policy, value_logits)
     session = TreeSession(model, cache, groups, context.length, context_tokens, path_nodes, z,
                           tree_size(num_simulations), task_ids, in_groups)
     return session, root, z
@@ -166,4 +158,4 @@ class TreeSession:
         self.tail[rows, node] = tail.scatter(1, torch.remainder(depth, self.path_nodes)[:, None], node[:, None])
         self.depth[rows, node] = depth + 1
         self.latents[rows, node] = next_latent
-        return _node_eval(m, m.support.to_scalar(reward_logits), policy, value_logits)
+        return m.node_eval(m.support.to_scalar(reward_logits), policy, value_logits)
