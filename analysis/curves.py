@@ -17,10 +17,10 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
 
-from analysis.files import write_csv_atomic
 from analysis.plotting import group_colors, group_label, save_figure, score_label
 from analysis.runs import RUN_COLUMNS, load_runs_or_exit
 from analysis.scores import METRICS, bootstrap_ci, default_score, describe_score
+from unizero_mt.atomic_io import write_csv_atomic
 from unizero_mt.tasks.registry import GAMES
 
 KEYS = [*RUN_COLUMNS, "task"]

@@ -17,8 +17,8 @@ from pathlib import Path
 import pandas as pd
 from matplotlib.figure import Figure
 
-from analysis.files import write_csv_atomic
 from analysis.plotting import group_colors, save_figure
+from unizero_mt.atomic_io import write_csv_atomic
 from unizero_mt.tasks.registry import GAMES
 
 

@@ -1,6 +1,6 @@
 """Load run folders (one, many, or a sweep) into tidy pandas DataFrames.
 
-Everything is read from the run folders alone, through `unizero_mt.run_folder` (which owns their
+Everything is read from the run folders alone, through `unizero_mt.run_files` (which owns their
 layout): `run.json` for the run's identity, `config.yaml` as a fallback for fields run.json lacks,
 `metrics/eval.csv` for scores.
 """
@@ -17,12 +17,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.files import write_csv_atomic
-from unizero_mt.run_folder import (
+from launch.manifest import MANIFEST_FILE
+from unizero_mt.atomic_io import write_csv_atomic
+from unizero_mt.run_files import (
     CONFIG_FILE,
     EVAL_COLUMNS,
     EVAL_FILE,
-    MANIFEST_FILE,
     RUN_FILE,
     TRAIN_COLUMNS,
     TRAIN_FILE,
@@ -31,7 +31,7 @@ from unizero_mt.run_folder import (
     read_config,
     read_json,
 )
-from unizero_mt.run_folder import RunFolderError as RunLoadError
+from unizero_mt.run_files import RunFolderError as RunLoadError
 from unizero_mt.tasks.registry import GAMES, human_normalized_score, max_normalized_score
 
 __all__ = ["CONFIG_FILE", "EVAL_COLUMNS", "EVAL_FILE", "MANIFEST_FILE", "RUN_COLUMNS", "RUN_FILE", "TRAIN_COLUMNS",

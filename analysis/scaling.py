@@ -16,10 +16,10 @@ from matplotlib.ticker import EngFormatter
 from matplotlib.transforms import ScaledTranslation
 
 from analysis.curves import KEYS, METRIC_TITLES, interpolate, scored_rows
-from analysis.files import write_csv_atomic
 from analysis.plotting import save_figure, score_label
 from analysis.runs import load_runs_or_exit
 from analysis.scores import METRICS, aggregate_table, default_score, describe_score
+from unizero_mt.atomic_io import write_csv_atomic
 
 X_LABELS = {"nlayer": "transformer layers (nlayer)", "params": "parameters"}
 

@@ -1,8 +1,9 @@
 """Normalized scores and their aggregates across games, with bootstrap confidence intervals.
 
-A suite is normalized one way (`normalization_for`): human-normalized, (score - random) / (human - random),
-where every game has a human reference (Atari); return / 1000 for DMControl, whose tasks have no human
-reference and score raw returns in [0, 1000]; random-normalized otherwise (MinAtar, in analysis.study).
+A suite is normalized one way, the rule the training log uses too (`unizero_mt.tasks.normalization`):
+human-normalized, (score - random) / (human - random), where every game has a human reference (Atari);
+return / 1000 for DMControl, whose tasks have no human reference and score raw returns in [0, 1000];
+random-normalized, (score - random) / |random|, otherwise (MinAtar).
 
 Aggregates follow rliable (Agarwal et al., 2021): with scores x[run, task],
 mean = mean over tasks of the per-task mean over runs, median = median over tasks of the
@@ -21,27 +22,13 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from unizero_mt.tasks.registry import DMC_MAX_RETURN, GAMES, human_normalized_score, max_normalized_score
+from unizero_mt.tasks.normalization import MAX_RETURN, NORMALIZATIONS, Normalization, suite_normalization
+from unizero_mt.tasks.registry import GAMES
 
 METRICS: tuple[str, ...] = ("mean", "median", "iqm")
 PAPER_TABLE = Path(__file__).parent / "data" / "paper_atari100k.csv"
 REFERENCE_COLUMNS = ("random", "human")
 
-
-@dataclass(frozen=True)
-class Normalization:
-    """How a suite's returns become comparable scores: the eval column that holds them and its formula."""
-
-    name: str  # "human" | "max_return" | "random"
-    column: str  # score column of the tidy eval rows: normalized_score | max_normalized | random_normalized
-    formula: str  # printed with every table and curve
-
-
-HUMAN = Normalization("human", "normalized_score", "human-normalized: (score - random) / (human - random)")
-MAX_RETURN = Normalization("max_return", "max_normalized",
-                           f"return / {DMC_MAX_RETURN:.0f} (DMControl raw returns, no human reference)")
-RANDOM = Normalization("random", "random_normalized", "random-normalized: (score - random) / |random|")
-NORMALIZATIONS: dict[str, Normalization] = {n.column: n for n in (HUMAN, MAX_RETURN, RANDOM)}
 # dm_control's own "domain-task" spelling (``cartpole-swingup``, as TD-MPC2's and DreamerV3's score tables write
 # it) of each DMControl task the registry names domain_task.
 ALIASES: dict[str, str] = {info.ale_id: name for name, info in GAMES.items() if info.kind == "dmc"}
@@ -52,21 +39,9 @@ def canonical_game(game: str) -> str:
     return ALIASES.get(game, game)
 
 
-def normalization_for(games: Sequence[str]) -> Normalization | None:
-    """HUMAN where every game has a human reference, MAX_RETURN where every game is a DMControl task,
-    None otherwise (a mix, or MinAtar); an unknown game is a ValueError naming it. DMControl names may be
-    written ``domain-task`` (``ALIASES``)."""
-    games = [canonical_game(g) for g in games]
-    unknown = sorted(set(games) - set(GAMES))
-    if unknown:
-        raise ValueError(f"unknown game(s) {', '.join(map(str, unknown))}; known: {', '.join(GAMES)}")
-    if not games:
-        return None
-    if all(GAMES[g].human_score is not None for g in games):
-        return HUMAN
-    if all(GAMES[g].kind == "dmc" for g in games):
-        return MAX_RETURN
-    return None
+def normalization_for(games: Sequence[str]) -> Normalization:
+    """``suite_normalization`` of games whose DMControl names may be written ``domain-task`` (``ALIASES``)."""
+    return suite_normalization([canonical_game(g) for g in games])
 
 
 def describe_score(score: str) -> str:
@@ -173,20 +148,18 @@ def default_score(eval_df: pd.DataFrame) -> str:
 
 def normalize_table(df: pd.DataFrame, score_columns: Sequence[str],
                     game_column: str = "game") -> pd.DataFrame:
-    """Normalized copy of `score_columns`: human-normalized with the registry's random/human scores, or
-    return / 1000 where every game is a DMControl task (see `table_normalization`)."""
+    """Normalized copy of `score_columns`, by the suite's rule (`table_normalization`) with the registry's
+    reference scores."""
     norm = table_normalization(df, game_column)
-    normalize = max_normalized_score if norm is MAX_RETURN else human_normalized_score
     out = df[[game_column]].copy()
     for col in score_columns:
-        out[col] = [normalize(g, float(v)) for g, v in zip(df[game_column], df[col])]
+        out[col] = [norm.score(g, float(v)) for g, v in zip(df[game_column], df[col])]
     return out
 
 
 def table_normalization(df: pd.DataFrame, game_column: str = "game") -> Normalization:
-    """The normalization of a score table's games: MAX_RETURN for DMControl tasks only, else HUMAN
-    (a game without a human reference then scores NaN)."""
-    return normalization_for(sorted(set(df[game_column]))) or HUMAN
+    """The normalization of a score table's games (`normalization_for`)."""
+    return normalization_for(sorted(set(df[game_column])))
 
 
 def _reference_mismatches(df: pd.DataFrame, game_column: str) -> list[str]:

@@ -23,17 +23,18 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import curves, scaling, tsne
-from analysis.files import write_csv_atomic
 from analysis.plotting import save_figure, score_label
 from analysis.runs import RunLoadError, load_runs, read_config
 from analysis.scores import METRICS, aggregate_table, bootstrap_ci, normalization_for, scores_by_task
 from analysis.stats import probability_of_improvement_ci
-from unizero_mt.run_folder import RunFolder, RunFolderError, flatten_config, write_text_atomic
-from unizero_mt.tasks.registry import GAMES, random_normalized_score
+from unizero_mt.atomic_io import write_csv_atomic, write_text_atomic
+from unizero_mt.run_files import RunFolderError, flatten_config
+from unizero_mt.run_folder import RunFolder
+from unizero_mt.tasks.normalization import RANDOM
+from unizero_mt.tasks.registry import GAMES
 
 MULTITASK, SINGLE_TASK = "multitask", "single-task"
 UNIZERO = "unizero"
-RANDOM_NORMALIZED = "random_normalized"
 CURVE_METRICS = ("iqm", "mean")
 # Keys that differ between runs of one group: the seed, the games, and how a run was executed.
 _SAME_GROUP_KEYS = {"train.seed", "train.cpu_threads", "train.device", "train.resume", "model.nlayer",
@@ -88,12 +89,13 @@ def load_study(paths: str | Path | list[str | Path]) -> Study:
     if unknown:
         raise RunLoadError(f"games without reference scores: {', '.join(unknown)}")
     norm = normalization_for(tasks)
-    if norm is not None:
-        score = norm.column  # load_runs fills normalized_score and max_normalized (return / 1000)
-    else:
-        score = RANDOM_NORMALIZED
-        evals[score] = [random_normalized_score(t, r) for t, r in zip(evals["task"], evals["return"])]
-    return Study(runs=runs, eval=evals, score=score)
+    if norm is RANDOM:  # load_runs fills the other two: normalized_score and max_normalized (return / 1000)
+        evals[norm.column] = [norm.score(t, r) for t, r in zip(evals["task"], evals["return"])]
+        undefined = sorted(set(evals["task"][evals[norm.column].isna() & evals["return"].notna()]))
+        if undefined:
+            raise RunLoadError(f"{', '.join(undefined)}: random score is 0, so the random-normalized score of this "
+                               "suite is undefined")
+    return Study(runs=runs, eval=evals, score=norm.column)
 
 
 def final_scores(study: Study) -> pd.DataFrame:

@@ -16,9 +16,9 @@ from matplotlib.figure import Figure
 from sklearn.manifold import TSNE
 from threadpoolctl import threadpool_limits
 
-from analysis.files import write_csv_atomic
 from analysis.plotting import group_colors, save_figure
 from analysis.runs import RunLoadError
+from unizero_mt.atomic_io import write_csv_atomic
 
 TRANSITIONS_PER_GAME = 40
 

@@ -7,9 +7,6 @@ defaults:
   - model: multitask
   - _self_
 
-search:
-  discount: ${train.discount}  # one discount for the search and the value targets
-
 hydra:
   run:
     dir: runs/${tasks.name}/nl${model.nlayer}_s${train.seed}_${run_stamp:%Y%m%d-%H%M%S}  # rank 0's time under torchrun

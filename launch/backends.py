@@ -17,8 +17,9 @@ import submitit
 from submitit.core.utils import FailedJobError
 from submitit.slurm.slurm import _make_sbatch_string
 
-from launch.job import LAUNCH_FILE, TrainJob, now, read_json
+from launch.job import LAUNCH_FILE, TrainJob
 from launch.manifest import JobEntry, LaunchError, Manifest
+from unizero_mt.run_files import now, read_json
 
 SUBMITIT_DIR = "submitit"
 DRY_RUN_SCRIPT = "sweep.sbatch"

@@ -16,8 +16,11 @@ from typing import Any
 
 import submitit
 
-from unizero_mt.run_folder import LAUNCH_FILE, RunFolder, now, read_json, write_json_atomic
+from unizero_mt.atomic_io import write_json_atomic
+from unizero_mt.run_files import now, read_json
+from unizero_mt.run_folder import RunFolder
 
+LAUNCH_FILE = "launch.json"  # in each run folder: the job's state and its event history
 LIVE_STATES = ("running", "requeued")
 
 

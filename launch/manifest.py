@@ -11,8 +11,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from unizero_mt.run_folder import MANIFEST_FILE, now, read_json, write_json_atomic
+from unizero_mt.atomic_io import write_json_atomic
+from unizero_mt.run_files import now, read_json
 
+MANIFEST_FILE = "manifest.json"  # in a sweep folder
 RUNS_DIR = "runs"
 
 

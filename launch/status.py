@@ -11,16 +11,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from unizero_mt.run_folder import (
-    LAUNCH_FILE,
-    MANIFEST_FILE,
-    RunFolder,
-    RunFolderError,
-    dotted,
-    find_run_dirs,
-    read_config,
-    read_json,
-)
+from launch.job import LAUNCH_FILE
+from launch.manifest import MANIFEST_FILE
+from unizero_mt.run_files import RunFolderError, dotted, find_run_dirs, read_config, read_json
+from unizero_mt.run_folder import RunFolder
 
 
 def _target_steps(run_dir: Path) -> int | None:

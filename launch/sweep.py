@@ -30,8 +30,9 @@ from launch.backends import (
     slurm_job_alive,
     submit_slurm,
 )
-from launch.job import LAUNCH_FILE, LIVE_STATES, read_json
+from launch.job import LAUNCH_FILE, LIVE_STATES
 from launch.manifest import RUNS_DIR, JobEntry, LaunchError, Manifest
+from unizero_mt.run_files import RUN_FILE, read_json
 
 SWEEP_KEYS = {"model.nlayer": "--nlayers", "train.seed": "--seeds", "tasks": "--suite"}
 SINGLE_TASK_BATCH = 64  # appendix B.4: single-task batch size (multitask: train.task_batch_size=32 per task)
@@ -315,7 +316,7 @@ def to_submit(entry: JobEntry, args: argparse.Namespace) -> bool:
     A local job whose process is gone (the launcher was killed with its jobs) is resubmitted and resumes.
     """
     run_dir = Path(entry.run_dir)
-    if read_json(run_dir / "run.json").get("status") == "done" and not args.rerun_done:
+    if read_json(run_dir / RUN_FILE).get("status") == "done" and not args.rerun_done:
         print(f"[sweep] {entry.name}: already done, skipped (--rerun-done to resubmit)")
         entry.mark("done")
         return False

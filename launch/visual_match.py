@@ -1,7 +1,7 @@
 """The VisualMatch comparison (docs/visual_match.md): success rate against memory length, per world model.
 
-    python -m launch.visual_match run --sweep-dir sweeps/visual_match [--memory-lengths 1 20 60]
-        [--kinds unizero muzero] [--seeds 0 1] [--env-steps N] [-- training overrides]
+    python -m launch.visual_match run --sweep-dir sweeps/visual_match [--budget cpu|paper]
+        [--memory-lengths 1 20 60] [--kinds unizero muzero] [--seeds 0 1] [--env-steps N] [-- training overrides]
     python -m launch.visual_match export --sweep-dir sweeps/visual_match     # small files -> docs/visual_match/runs
     python -m launch.visual_match summary [--out docs/visual_match]         # results.md + figures from the copies
     python -m launch.visual_match plan --probe RUN_DIR --bench BENCH.json     # projected wall time of a run grid
@@ -9,10 +9,14 @@
 ``run`` is one ``launch.sweep`` grid on the local backend: ``model.kind`` x ``env.memory_length`` x seeds,
 every run on ``+experiment=visual_match`` (H and the search context follow the memory length) with the same
 env steps, longest memory first, two jobs at once with one torch thread each. Runs are named
-``nl2_kind-<kind>_memory_length-<m>_s<seed>`` whether or not this checkout's config has ``model.kind``:
-where it has not (only UniZero exists), the key is left out of the overrides and only ``--kinds unizero``
-is accepted, so a later checkout with the key resumes the same run folders. Rerunning ``run`` on the same
-folder resumes unfinished runs from their checkpoints and skips finished ones.
+``nl2_kind-<kind>_memory_length-<m>_s<seed>``. Rerunning ``run`` on the same folder resumes unfinished runs
+from their checkpoints and skips finished ones.
+
+``--budget cpu`` (the default) sizes the grid to a projected two hours on two idle cores (from
+``bench visual_match`` busy costs, not timed): 10,000 env steps per run,
+16 windows per update and 16 simulations (``CPU_BUDGET``; the paper's 64 and 50 cost 3-4x more per step).
+Both kinds get the same batch: given on the command line, it also wins over MuZero's single-task batch of
+256. ``--budget paper`` keeps the preset's values (the paper's table) and its 200,000 env steps.
 """
 from __future__ import annotations
 
@@ -21,20 +25,17 @@ import csv
 import json
 import math
 import sys
-from dataclasses import fields
 from pathlib import Path
 
 from launch import sweep
 from launch.manifest import RUNS_DIR, LaunchError
 from launch.study import export
-from unizero_mt.config import ModelConfig
 
 PRESET = "+experiment=visual_match"
 KIND_KEY = "model.kind"
-
-
-def has_model_kind() -> bool:
-    return any(f.name == "kind" for f in fields(ModelConfig))
+CPU_BUDGET = ["train.task_batch_size=16", "search.num_simulations=16", "train.warmup_env_steps=1000",
+              "eval.interval=2500", "eval.episodes=32", "train.checkpoint_interval=2500"]
+BUDGET_ENV_STEPS = {"cpu": 10_000, "paper": 200_000}
 
 
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
@@ -47,42 +48,35 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     p.add_argument("--memory-lengths", type=int, nargs="+", default=[1, 20, 60], help="(%(default)s)")
     p.add_argument("--kinds", nargs="+", default=["unizero", "muzero"], help="model.kind values (%(default)s)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="(%(default)s)")
-    p.add_argument("--env-steps", type=int, default=20_000, help="env steps per run (%(default)s)")
+    p.add_argument("--budget", choices=sorted(BUDGET_ENV_STEPS), default="cpu",
+                   help="cpu: ~2 h on 2 cores (CPU_BUDGET); paper: the preset's values (%(default)s)")
+    p.add_argument("--env-steps", type=int, help="env steps per run (cpu 10,000; paper 200,000)")
     p.add_argument("--max-parallel", type=int, default=2, help="jobs at once (%(default)s)")
     p.add_argument("--cpus-per-job", type=int, default=1, help="torch threads per job (%(default)s)")
     p.add_argument("--dry-run", action="store_true", help="run: write the manifest only")
     p.add_argument("--probe", type=Path, help="plan: a finished run folder whose eval.csv gives the wall time")
     p.add_argument("--bench", type=Path, help="plan: a `bench visual_match --json` file (cost against H)")
     args = p.parse_args(argv[:split])
+    if args.env_steps is None:
+        args.env_steps = BUDGET_ENV_STEPS[args.budget]
     if min(args.memory_lengths) < 0:
         p.error(f"--memory-lengths: must be >= 0, got {args.memory_lengths}")
     return args, argv[split + 1:]
 
 
 def entries(args: argparse.Namespace, overrides: list[str]) -> tuple[argparse.Namespace, list]:
-    """The sweep options and its jobs, named with the kind whether or not the config has ``model.kind``."""
+    """The sweep options and its jobs."""
     kinds = list(dict.fromkeys(args.kinds))
-    native = has_model_kind()
-    if not native and kinds != ["unizero"]:
-        raise LaunchError(f"--kinds {' '.join(kinds)}: this checkout's config has no {KIND_KEY} (only UniZero "
-                          "exists here); pass --kinds unizero, or merge the MuZero world model first")
     lengths = ",".join(map(str, sorted(set(args.memory_lengths), reverse=True)))  # longest (slowest) first
-    grid = [f"{KIND_KEY}={','.join(kinds)}"] if native else []
     options, _ = sweep.parse_args(
         ["--suite", "visual_match", "--nlayers", "2", "--seeds", *map(str, args.seeds), "--backend", "local",
          "--sweep-dir", str(args.sweep_dir), "--max-parallel", str(args.max_parallel),
-         "--cpus-per-job", str(args.cpus_per_job), "--grid", *grid, f"env.memory_length={lengths}",
+         "--cpus-per-job", str(args.cpus_per_job), "--grid", f"{KIND_KEY}={','.join(kinds)}", f"env.memory_length={lengths}",
          *(["--dry-run"] if args.dry_run else [])])
-    base = [PRESET, f"train.env_steps={args.env_steps}", *overrides]
+    sizing = CPU_BUDGET if args.budget == "cpu" else []
+    base = [PRESET, f"train.env_steps={args.env_steps}", *sizing, *overrides]
     sweep.check_overrides(base)
-    jobs = sweep.build_entries(options, base)
-    if not native:  # the name and grid the same job gets once model.kind exists
-        for job in jobs:
-            job.name = job.name.replace("nl2_", "nl2_kind-unizero_", 1)
-            job.group = job.group.replace("nl2_", "nl2_kind-unizero_", 1)
-            job.run_dir = str(Path(job.run_dir).with_name(job.name))
-            job.grid = {KIND_KEY: "unizero", **job.grid}
-    return options, jobs
+    return options, sweep.build_entries(options, base)
 
 
 def eval_rows(run_dir: Path) -> list[dict[str, float]]:
@@ -146,6 +140,7 @@ def summary(out: Path) -> Path:
                          f"[{low:.2f}, {high:.2f}] |")
             xs.append(memory), ys.append(wins / n), lo.append(wins / n - low), hi.append(high - wins / n)
         ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=kind)
+    ax.axhline(1 / 3, color="grey", linestyle=":", label="memoryless (1/3)")
     ax.set(xlabel="memory length", ylabel="success rate", ylim=(-0.02, 1.02))
     ax.legend()
     fig.tight_layout()

@@ -15,8 +15,8 @@ import pytest
 import yaml
 from sklearn.metrics import silhouette_score
 
-from analysis import curves, files, runs, scaling, scores, tsne
-from unizero_mt import run_folder
+from analysis import curves, runs, scaling, scores, tsne
+from unizero_mt import run_files
 from unizero_mt.tasks.registry import GAMES, SUITES, human_normalized_score
 
 GAMES8 = SUITES["atari8"]
@@ -196,7 +196,7 @@ def test_load_one_run_and_a_list(sweep: Path) -> None:
 
 
 def test_loaders_use_the_trainer_columns(tmp_path: Path) -> None:
-    assert runs.EVAL_COLUMNS is run_folder.EVAL_COLUMNS and runs.TRAIN_COLUMNS is run_folder.TRAIN_COLUMNS
+    assert runs.EVAL_COLUMNS is run_files.EVAL_COLUMNS and runs.TRAIN_COLUMNS is run_files.TRAIN_COLUMNS
     run_dir = write_run(tmp_path / "r", "r", 4, 0)
     assert {"grad_norm", "skipped_updates"} <= set(runs.load_train(run_dir).columns)
     path = run_dir / "metrics" / "train.csv"
@@ -230,23 +230,6 @@ def test_analysis_clis_exit_2_naming_the_bad_file(tmp_path: Path, capsys: pytest
     assert exited.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and re.search(r"error: \S*bad[/\\]config.yaml: not valid YAML", err), err
-
-
-def test_csv_tables_are_replaced_atomically(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    path = files.write_csv_atomic(pd.DataFrame({"a": [1, 2]}), tmp_path / "table.csv")
-    assert path == tmp_path / "table.csv" and pd.read_csv(path)["a"].tolist() == [1, 2]
-    renames = []
-
-    def interrupted(src: str | Path, dst: str | Path) -> None:
-        renames.append((Path(src), Path(dst)))
-        raise OSError("interrupted")
-
-    monkeypatch.setattr(os, "replace", interrupted)
-    with pytest.raises(OSError, match="interrupted"):
-        files.write_csv_atomic(pd.DataFrame({"a": [3]}), path)
-    assert renames[0][0].parent == tmp_path and renames[0][1] == path  # a temp file beside the table
-    assert pd.read_csv(path)["a"].tolist() == [1, 2]  # the old table is untouched
-    assert [p.name for p in tmp_path.iterdir()] == ["table.csv"]  # and the temp file is gone
 
 
 def test_runs_cli_summarizes_and_exports(sweep: Path, tmp_path: Path,

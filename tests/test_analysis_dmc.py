@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from analysis import curves, runs, scaling, scores
+from unizero_mt.tasks.normalization import HUMAN, MAX_RETURN, RANDOM
 
 from test_analysis import write_run  # the tests' own run-folder writer
 
@@ -29,9 +30,9 @@ def test_dmc_suite_scores_return_over_1000(tmp_path: Path, capsys: pytest.Captur
     assert value["iqm"] == pytest.approx(flat[1:5].mean())  # 6 scores: the middle 4 after trimming 25% each side
     scores.main([str(path)])
     assert "normalization: return / 1000" in capsys.readouterr().out
-    assert scores.normalization_for(DMC3) is scores.MAX_RETURN
-    assert scores.normalization_for(["Pong", "Alien"]) is scores.HUMAN
-    assert scores.normalization_for(["Pong", "MinAtarBreakout"]) is None
+    assert scores.normalization_for(DMC3) is MAX_RETURN
+    assert scores.normalization_for(["Pong", "Alien"]) is HUMAN
+    assert scores.normalization_for(["Pong", "MinAtarBreakout"]) is RANDOM
 
     for n in (4, 8):
         write_run(tmp_path / "dmc" / str(n), f"dmc{n}", n, 0, games=DMC3)
@@ -58,7 +59,7 @@ def test_dmc_tables_may_name_tasks_domain_dash_task(tmp_path: Path) -> None:
     assert per_game["theirs"].to_dict() == pytest.approx({"cartpole_swingup": 0.85, "reacher_easy": 0.98,
                                                           "ball_in_cup_catch": 0.98})
     assert set(agg["normalization"]) == {"max_return"}
-    assert scores.normalization_for(["cartpole-swingup", "walker-walk"]) is scores.MAX_RETURN
+    assert scores.normalization_for(["cartpole-swingup", "walker-walk"]) is MAX_RETURN
     assert scores.canonical_game("hopper-hop") == "hopper_hop" and scores.canonical_game("Pong") == "Pong"
     with pytest.raises(ValueError, match="cartpole-swingdown"):
         scores.normalization_for(["cartpole-swingdown"])

@@ -69,8 +69,10 @@ def test_gpu_profile_code_path_runs_quick_on_cpu(tmp_path):
     numbers = result["numbers"]
     assert result["config"]["failed"] == []
     for key in ("collect_env_steps_per_s", "updates_per_s", "projected_collect_hours", "projected_train_hours",
-                "tree_cpu_way_us_per_sim", "tree_accelerator_way_us_per_sim", "step_eager_ms"):
+                "tree_cpu_way_us_per_sim", "tree_accelerator_way_us_per_sim", "step_eager_ms",
+                "search_eager_ms_per_sim", "search_static_ms_per_sim"):
         assert 0 < numbers[key] < float("inf"), key
+    assert numbers["search_static_same_visits"] == 1.0 and "search_graph_ms_per_sim" not in numbers  # no CUDA
     assert numbers["tree_accelerator_way_kernels_per_sim"] < numbers["tree_cpu_way_kernels_per_sim"]
     assert numbers["value_decode_max_error"] < 1e-3  # bf16 autocast on the CPU: the expectation stays fp32
     assert numbers["host_read_ops_per_update"] == 0  # the CPU path reads the tree per simulation on purpose

@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from unizero_mt.data.replay import TaskReplay, replay_nbytes
-from unizero_mt.run_folder import RunFolder, RunFolderError, RunInUse, RunLock, config_changes, lock_holder
+from unizero_mt.run_files import RunFolderError
+from unizero_mt.run_folder import RunFolder, config_changes
+from unizero_mt.run_lock import RunInUse, RunLock, lock_holder
 
 
 def save(folder: RunFolder, env_steps: int, keep: int = 2, payload: bytes = b"weights"):
@@ -121,7 +123,7 @@ def test_config_changes_split_resumable_keys_from_the_rest():
 
 HOLD = """
 import sys, time
-from unizero_mt.run_folder import RunLock
+from unizero_mt.run_lock import RunLock
 RunLock(sys.argv[1]).acquire()
 print("locked", flush=True)
 time.sleep(60)

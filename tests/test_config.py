@@ -62,14 +62,18 @@ def test_single_task_preset_trains_on_batch_64_unless_overridden():
     ("train.latent_coef=-1", "train.latent_coef"),
     ("search.infer_context=10", "search.infer_context"),
     ("model.nhead=256", "model.nhead"),  # head size 3: rotary positions need an even one
-    ("search.discount=0.9", "search.discount"),
+    ("search.discount=1.5", "search.discount"),
     ("train.max_skipped_updates=0", "train.max_skipped_updates"),
     ("train.keep_checkpoints=0", "train.keep_checkpoints"),
     ("train.overwrite=true", "train.overwrite"),  # only with train.resume=false
     ("logging.progress_interval_s=-1", "logging.progress_interval_s"),
     ("train.reanalyze_freq=0.3", "train.reanalyze_freq"),  # not 1/n: no whole number of phases between
     ("train.reanalyze_freq=2", "train.reanalyze_freq"),
-    ("train.reanalyze_interval=2000", "train.reanalyze_interval"),  # the old key, in updates: gone
+    # removed keys: the line says what to set instead
+    ("train.reanalyze_interval=2000",
+     "train.reanalyze_interval: was removed (it counted updates): set train.reanalyze_freq"),
+    ("train.discount=0.99", "train.discount: was removed: one discount serves the search and the value targets, set "
+                            "search.discount"),
 ])
 def test_bad_config_fails_fast_naming_the_key(override, key, capsys):
     """The entry point's pre-flight check, in process (the subprocess test below covers the real CLI)."""
@@ -90,10 +94,11 @@ def test_bad_config_on_the_command_line_is_one_line_and_exit_2(tmp_path):
         "config error: model.nhead: 7 does not divide model.latent_dim=768"], out.stderr
 
 
-def test_search_discount_follows_train_discount():
+def test_one_discount_key():
     from unizero_mt.hydra_app import compose
 
-    assert compose(["train.discount=0.99"]).search.discount == 0.99
+    cfg = compose(["search.discount=0.99"])
+    assert cfg.search.discount == 0.99 and not hasattr(cfg.train, "discount")
 
 
 def test_dmc_task_files_resolve_to_the_papers_dmc_loss_weights_and_no_reanalyze():

@@ -105,7 +105,8 @@ def test_a_gpu_checkpoint_saves_and_restores_the_cuda_rng(monkeypatch, tmp_path)
     """Dropout on a GPU draws from the device's default generator: a resume must continue it."""
     from types import SimpleNamespace
 
-    from unizero_mt.checkpoint import Checkpoint, TrainState
+    from unizero_mt.checkpoint import Checkpoint
+    from unizero_mt.train_state import TrainState
     from test_model import make_model
 
     restored = []
@@ -234,10 +235,10 @@ def test_a_prefetcher_stopped_early_ends_its_thread_and_a_draw_error_reaches_the
 
 
 def test_a_save_during_an_update_phase_keeps_the_state_before_the_batch_in_use():
-    from unizero_mt.checkpoint import TrainState
     from unizero_mt.data.prefetch import Prefetcher
     from unizero_mt.data.replay import sample_balanced
     from test_model import make_model
+    from unizero_mt.train_state import TrainState
 
     replays, rng = _replays(), np.random.default_rng(1)
     state = TrainState(make_model(), None, [], [], rng, torch.Generator())

@@ -1,11 +1,10 @@
-"""The VisualMatch comparison launcher: its grid and run names, the kinds it refuses, and its summary."""
+"""The VisualMatch comparison launcher: its grid and run names, its budgets, and its summary."""
 from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
 from launch import visual_match as vm
-from launch.manifest import LaunchError
 
 
 def test_grid_names_the_kind_and_orders_longest_memory_first(tmp_path: Path):
@@ -19,12 +18,16 @@ def test_grid_names_the_kind_and_orders_longest_memory_first(tmp_path: Path):
         jobs[0].overrides)
 
 
-def test_kinds_beyond_unizero_need_model_kind(tmp_path: Path):
-    args, overrides = vm.parse_args(["run", "--sweep-dir", str(tmp_path)])
-    if vm.has_model_kind():
-        pytest.skip("this checkout has model.kind")
-    with pytest.raises(LaunchError, match="model.kind"):
-        vm.entries(args, overrides)
+def test_cpu_budget_gives_both_kinds_the_same_sizing_and_paper_budget_adds_none(tmp_path: Path):
+    args, overrides = vm.parse_args(["run", "--sweep-dir", str(tmp_path), "--memory-lengths", "1"])
+    _, jobs = vm.entries(args, overrides)
+    assert sorted(j.grid["model.kind"] for j in jobs) == ["muzero", "muzero", "unizero", "unizero"]
+    for job in jobs:
+        assert {"train.env_steps=10000", "train.task_batch_size=16", "search.num_simulations=16"} <= set(job.overrides)
+    args, overrides = vm.parse_args(["run", "--sweep-dir", str(tmp_path), "--budget", "paper", "--", "eval.episodes=8"])
+    _, jobs = vm.entries(args, overrides)
+    assert all("train.env_steps=200000" in j.overrides and "eval.episodes=8" in j.overrides for j in jobs)
+    assert not any(o.startswith("train.task_batch_size") for j in jobs for o in j.overrides)
 
 
 def test_wilson_interval():

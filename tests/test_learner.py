@@ -119,3 +119,16 @@ def test_learner_state_round_trips_and_training_continues_identically():
     (100, 200, 0.25, 0, 0), (200, 200, 0.25, 0, 50), (400, 200, 0.25, 50, 50), (401, 0, 0.25, 100, 0)])
 def test_updates_due_follows_the_replay_ratio(steps, warmup, ratio, done, owed):
     assert updates_due(steps, warmup, ratio, done) == owed
+
+
+def test_value_targets_are_discounted_by_search_discount(monkeypatch):
+    """One discount for the search's backups and the learner's n-step targets (search.discount)."""
+    from unizero_mt.learn import learner as learner_module
+
+    cfg, model, learner = make()
+    cfg.search.discount = 0.5
+    seen = []
+    real = learner_module.n_step_value_targets
+    monkeypatch.setattr(learner_module, "n_step_value_targets", lambda *a: seen.append(a[6]) or real(*a))
+    learner.update(windows(cfg))
+    assert seen == [0.5]

@@ -30,7 +30,7 @@ def make(horizon=3, td_steps=1, target=TargetUpdate.hard, interval=100, augmenta
     cfg = Config(tasks=TasksConfig(name="t", games=["Pong", "Boxing"]), model=TINY)
     tc = cfg.train
     tc.augmentation = augmentation
-    tc.horizon, tc.td_steps, tc.discount, tc.target, tc.hard_update_interval = horizon, td_steps, 0.5, target, interval
+    tc.horizon, tc.td_steps, tc.target, tc.hard_update_interval = horizon, td_steps, target, interval
     tc.optimizer, tc.lr, tc.latent_coef, tc.value_coef, tc.entropy_coef = Optimizer.sgd, 0.2, 2.0, 0.25, 0.0
     cfg.search.discount, cfg.search.infer_context = 0.5, 0
     torch.manual_seed(0)

@@ -43,9 +43,9 @@ def test_scaling_notebook_on_a_real_smoke_sweep(study_smoke: Path, tmp_path: Pat
     for stem in ("curves_per_game", "curves_aggregate", "scaling", "study/curves", "study/poi"):
         assert (out / f"{stem}.png").stat().st_size > 0, stem
     table = pd.read_csv(out / "scaling.csv")
-    assert len(table) == 3 and set(table["nlayer"]) == {1}, table  # a row per metric, multitask runs only
+    assert len(table) == 3 and set(table["nlayer"]) == {1}, table  # a row per metric, UniZero multitask runs only
     curves = pd.read_csv(out / "curves_aggregate.csv")
-    assert set(curves["group"]) == {"multitask nlayer=1", "single-task nlayer=1"}
+    assert set(curves["group"]) == {"multitask nlayer=1", "single-task nlayer=1", "muzero multitask"}
     assert "Probability of improvement" in (out / "study" / "results.md").read_text()
 
 

@@ -47,6 +47,24 @@ def test_plane_encoder_shapes_and_parameter_count():
         encoder(torch.zeros(2, 4, 10, 10, dtype=torch.uint8), torch.tensor([0, 0]))
 
 
+def test_residual_blocks_add_their_parameters_and_flops_and_keep_the_mask():
+    from dataclasses import replace
+
+    encoder = build_representation(replace(CFG, plane_res_blocks=2), ObsSpec.planes(CHANNELS))
+    # per block: two bias-free 16 x 16 x 3 x 3 convs and two GroupNorms (scale and shift)
+    assert sum(p.numel() for p in encoder.parameters()) == 132_112 + 2 * (2 * 16 * 16 * 9 + 4 * 16)
+    assert plane_encoder_cost(6, 16, 128, res_blocks=2)[0] == 132_112 + 2 * 4_672
+    with FlopCounterMode(display=False) as counter:
+        encoder(planes(1), torch.tensor([0]))
+    assert counter.get_total_flops() == plane_encoder_cost(6, 16, 128, res_blocks=2)[1]
+    assert plane_encoder_cost(6, 16, 128, res_blocks=1)[1] - plane_encoder_cost(6, 16, 128)[1] == 589_824
+    x = planes(2)
+    garbage = x.clone()
+    garbage[:, 4:] = 1  # Breakout (task 0) has 4 planes; the rest are padding
+    tasks = torch.tensor([0, 0])
+    torch.testing.assert_close(encoder(x, tasks), encoder(garbage, tasks))
+
+
 def test_a_padded_channel_never_changes_a_latent_even_nan():
     torch.manual_seed(0)
     encoder = PlaneEncoder(ObsSpec.planes(CHANNELS).mask, 16, 32, LatentNormLayer(LatentNorm.simnorm, 8))

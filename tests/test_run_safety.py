@@ -21,7 +21,8 @@ from test_train import TINY, train
 from analysis import scores, tsne
 from launch import status
 from unizero_mt.config import ConfigError
-from unizero_mt.run_folder import RunFolderError, RunInUse, find_run_dirs, read_json
+from unizero_mt.run_files import RunFolderError, find_run_dirs, read_json
+from unizero_mt.run_lock import RunInUse
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
 

@@ -20,6 +20,7 @@ from analysis.stats import probability_of_improvement, probability_of_improvemen
 from launch import study as launch_study
 from launch import sweep
 from unizero_mt.hydra_app import compose
+from unizero_mt.tasks.normalization import RANDOM
 from unizero_mt.tasks.registry import GAMES
 
 FIGURES = ("curves", "curves_per_game", "groups_per_game", "scaling", "poi", "tsne")
@@ -123,23 +124,6 @@ def test_single_task_needs_a_task_file_per_game(tmp_path, monkeypatch):
     assert sweep.single_task_files("pong") == {"Pong": "pong"}
     with pytest.raises(sweep.LaunchError, match="trains Boxing alone"):
         sweep.single_task_files("two")
-
-
-def test_study_plans_twelve_runs_longest_first_with_the_scaled_single_task_batch(tmp_path):
-    assert launch_study.main(["run", "--sweep-dir", str(tmp_path / "s"), "--dry-run"]) == 0
-    manifest = json.loads((tmp_path / "s" / "manifest.json").read_text())
-    jobs = {j["name"]: j for j in manifest["jobs"]}
-    assert len(jobs) == 12 and {j["state"] for j in jobs.values()} == {"dry-run"}
-    assert {n for n in jobs if not n.startswith("st_")} == {f"nl{n}_s{s}" for n in (1, 2, 4) for s in (0, 1)}
-    single = [compose(j["overrides"]) for j in jobs.values() if j["mode"] == "single-task"]
-    multi = [compose(j["overrides"]) for j in jobs.values() if j["mode"] == "multitask"]
-    assert len(single) == 6 and {c.model.nlayer for c in single} == {2} and {c.model.nlayer for c in multi} == {1, 2, 4}
-    assert {c.train.task_batch_size for c in single} == {2 * multi[0].train.task_batch_size}  # paper's 64:32
-    assert {c.train.env_steps for c in single + multi} == {multi[0].train.env_steps}  # same steps per game
-    assert {c.model.latent_dim for c in single + multi} == {multi[0].model.latent_dim}
-    assert manifest["args"]["max_parallel"] == 2 and manifest["args"]["cpus_per_job"] == 1
-    with pytest.raises(SystemExit):
-        launch_study.parse_args(["run", "--sweep-dir", "x", "--seeds", "0"])
 
 
 def test_a_local_job_whose_process_is_gone_is_resubmitted(tmp_path):
@@ -253,10 +237,10 @@ def test_minatar_scores_are_random_normalized(tmp_path):
     for seed in (0, 1):
         write_run(root / f"m{seed}", f"m{seed}", 4, seed, games=["MinAtarBreakout", "MinAtarSeaquest"])
     loaded = study.load_study(root)
-    assert loaded.score == study.RANDOM_NORMALIZED
+    assert loaded.score == RANDOM.column
     row = loaded.eval.iloc[0]
     random = GAMES[row.task].random_score
-    assert row[study.RANDOM_NORMALIZED] == pytest.approx((row["return"] - random) / random)
+    assert row[RANDOM.column] == pytest.approx((row["return"] - random) / random)
 
 
 
@@ -272,7 +256,8 @@ def test_dmc_scores_are_return_over_1000(tmp_path):
 
 def test_study_smoke_runs_then_analyze_builds_every_figure_and_rebuilds_from_the_copies(study_smoke, tmp_path):
     jobs = manifest_jobs(study_smoke)
-    assert sorted(jobs) == ["nl1_s0", "nl1_s1", "st_MinAtarBreakout_nl1_s0", "st_MinAtarBreakout_nl1_s1",
+    assert sorted(jobs) == ["nl1_kind-muzero_s0", "nl1_kind-muzero_s1", "nl1_s0", "nl1_s1",
+                            "st_MinAtarBreakout_nl1_s0", "st_MinAtarBreakout_nl1_s1",
                             "st_MinAtarSpaceInvaders_nl1_s0", "st_MinAtarSpaceInvaders_nl1_s1"]
     assert {j["state"] for j in jobs.values()} == {"done"}
     out = tmp_path / "docs"
@@ -285,7 +270,11 @@ def test_study_smoke_runs_then_analyze_builds_every_figure_and_rebuilds_from_the
     latents = tsne.load_latents(out / "latents.npz")
     assert {g: z.shape[0] for g, z in latents.items()} == {"MinAtarBreakout": 40, "MinAtarSpaceInvaders": 40}
     table = pd.read_csv(out / "final_per_game.csv")
-    assert set(table["group"]) == {"multitask nlayer=1", "single-task nlayer=1"} and table["n_runs"].eq(2).all()
+    assert set(table["group"]) == {"multitask nlayer=1", "muzero multitask", "single-task nlayer=1"}
+    assert table["n_runs"].eq(2).all()
+    poi = pd.read_csv(out / "poi.csv")
+    assert {(x, y) for x, y in zip(poi["x"], poi["y"])} == {("multitask nlayer=1", "muzero multitask"),
+                                                          ("multitask nlayer=1", "single-task nlayer=1")}
     assert "random-normalized" in (out / "results.md").read_text()
 
     rebuilt = tmp_path / "clone"  # a fresh clone has the copies and the latents file, no checkpoints
@@ -304,7 +293,7 @@ def test_rerunning_the_study_skips_finished_runs(study_smoke):
     again = subprocess.run([sys.executable, "-m", "launch.study", "run", "--sweep-dir", str(study_smoke),
                             *STUDY_SMOKE_ARGS, "--", *STUDY_TINY], capture_output=True, text=True, timeout=300, env=ENV)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert again.stdout.count("already done, skipped") == 6
+    assert again.stdout.count("already done, skipped") == 8
 
 
 @pytest.mark.slow

@@ -85,9 +85,9 @@ def test_ended_episode_reports_its_final_frame_apart_from_the_reset_frame():
 
 
 def test_no_sticky_actions():
-    from unizero_mt.tasks.atari import _make_single
+    from unizero_mt.tasks.atari import make_single_env
 
-    env = _make_single("Pong", EnvConfig(), full_action_space=True)
+    env = make_single_env("Pong", EnvConfig(), full_action_space=True)
     assert env.unwrapped.ale.getFloat("repeat_action_probability") == 0.0
     env.close()
 

@@ -272,16 +272,17 @@ def copy_windows(w):
     return replace(w, **{f.name: getattr(w, f.name).copy() for f in fields(w)})
 
 
-def test_train_smoke_runs_end_to_end(tmp_path):
-    """`python -m unizero_mt.train +experiment=visual_match env.memory_length=1` at a tiny budget: collect, update,
-    evaluate, checkpoint; the evaluation's return is a success rate."""
+@pytest.mark.parametrize("kind", ["unizero", "muzero"])
+def test_train_smoke_runs_end_to_end(tmp_path, kind):
+    """`python -m unizero_mt.train +experiment=visual_match env.memory_length=1` at a tiny budget, for both world
+    models: collect, update, evaluate, checkpoint; the evaluation's return is a success rate."""
     import csv
     import os
     import subprocess
     import sys
 
     run = tmp_path / "run"
-    args = ["+experiment=visual_match", "env.memory_length=1", "env.num_envs=2", "search.num_simulations=2",
+    args = ["+experiment=visual_match", f"model.kind={kind}", "env.memory_length=1", "env.num_envs=2", "search.num_simulations=2",
             "train.env_steps=60", "train.warmup_env_steps=40", "train.task_batch_size=2", "train.buffer_capacity=400",
             "train.collect_steps_per_iter=10", "train.checkpoint_interval=60", "eval.interval=60", "eval.episodes=2",
             "logging.progress_interval_s=0", f"hydra.run.dir={run}"]

@@ -20,12 +20,13 @@ from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay
 from unizero_mt.model.context import ContextWindow
 from unizero_mt.model.representation import ObsKind
-from unizero_mt.model.sessions import open_search
+from unizero_mt.model.sessions import SessionPool, open_search, static_search
 from unizero_mt.precision import autocast, uses_bf16
 from unizero_mt.profiling import StageTimer, TimedSession, stage
 from unizero_mt.search.run import AnySearchOutput, search_roots
 from unizero_mt.search.sampled import SampledSearchOutput
-from unizero_mt.tasks.atari import EnvStep
+from unizero_mt.seeds import task_env_seed
+from unizero_mt.tasks.base import EnvStep
 from unizero_mt.tasks.factory import make_envs
 
 
@@ -42,7 +43,8 @@ class Actor:
         self.num_envs = num_envs
         self.training = training
         self.envs = [make_envs(game, num_envs, cfg.env, full_action_space=cfg.tasks.full_action_space,
-                               training=training, seed=seed + 1_000 * k) for k, game in zip(self.tasks, self.games)]
+                               training=training, seed=task_env_seed(seed, k))
+                     for k, game in zip(self.tasks, self.games)]
         self.num_slots = len(self.tasks) * num_envs
         self.slots = torch.arange(self.num_slots, device=self.device)
         self.task_ids = torch.tensor(self.tasks, device=self.device).repeat_interleave(num_envs)  # [S]
@@ -56,6 +58,7 @@ class Actor:
         self._pinned: torch.Tensor | None = None  # the host side of the observations' copy to a GPU
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
         self.timer: StageTimer | None = None  # benchmarks install one to split a step's time
+        self.pool = SessionPool(cfg.search) if static_search(cfg.search) else None  # the static/graph way
 
     def padded(self, obs: np.ndarray) -> np.ndarray:
         """One task's observations [N, ...] as the model takes them: vectors zero-padded to [N, O], planes to
@@ -96,13 +99,14 @@ class Actor:
             frames = self._upload(self.obs)
         with autocast(self.device, self.bf16):
             with stage(t, "root_step"):
-                session, root, latents = open_search(
-                    self.model, frames, self.task_ids, self.context.gather(self.slots),
-                    self.cfg.search.num_simulations, self.groups)
+                opener = open_search if self.pool is None else self.pool.open
+                session, root, latents = opener(self.model, frames, self.task_ids, self.context.gather(self.slots),
+                                                self.cfg.search.num_simulations, self.groups)
             with stage(t, "search"):
                 timed = session if t is None else TimedSession(session, t)
                 out = search_roots(timed, root, self.legal, self.cfg.search, add_noise=self.training,
-                                   greedy=not self.training, generator=generator)
+                                   greedy=not self.training, generator=generator,
+                                   on_host=None if self.pool is None else False)
         return out, latents
 
     def step(self, out: AnySearchOutput, latents: torch.Tensor, actions: np.ndarray | None = None) -> list[EnvStep]:

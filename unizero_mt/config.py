@@ -13,6 +13,9 @@ from typing import Any
 
 from omegaconf import MISSING
 
+from unizero_mt.tasks.registry import GAMES
+from unizero_mt.tasks.visual_match import episode_steps
+
 
 class LatentNorm(str, Enum):
     simnorm = "simnorm"
@@ -125,7 +128,7 @@ class EnvConfig:
 class ModelConfig:
     """World model (section 3.2, appendix B.2); multitask size of section 4.3."""
 
-    kind: ModelKind = ModelKind.unizero  # muzero: conf/kind/muzero.yaml's hyperparameters come with it
+    kind: ModelKind = ModelKind.unizero  # muzero: conf/model_kind/muzero.yaml's hyperparameters come with it
     latent_dim: int = 768
     nlayer: int = 12
     nhead: int = 12
@@ -133,6 +136,7 @@ class ModelConfig:
     encoder_channels: int = 256
     encoder_res_blocks: int = 1
     plane_channels: int = 16  # MinAtar planes: the 3x3 conv's width (MinAtar's own baselines use 16)
+    plane_res_blocks: int = 0  # MinAtar planes: residual blocks after that conv (model/plane_encoder.py)
     latent_norm: LatentNorm = LatentNorm.simnorm
     simnorm_dim: int = 8
     simnorm_temperature: float = 1.0
@@ -158,8 +162,13 @@ class SearchConfig:
     dirichlet_alpha: float = 0.3
     noise_weight: float = 0.25
     temperature: float = 0.25
-    discount: float = 0.997  # follows train.discount (conf/config.yaml)
+    discount: float = 0.997  # gamma: of the search's backups and the learner's n-step value targets (one key)
     infer_context: int = 4  # H_infer: steps of KV context per env slot
+    # The recurrent step with fixed shapes over buffers reused search after search (search/capture.py); the same
+    # search to float rounding. cuda_graph also replays it from a captured CUDA graph (static shapes off CUDA).
+    # Off until ``bench gpu`` measures the graph faster on a real GPU.
+    static_shapes: bool = False
+    cuda_graph: bool = False
 
 
 @dataclass
@@ -169,8 +178,7 @@ class TrainConfig:
     env_steps: int = 400_000  # per task
     horizon: int = 10  # H, training context length
     task_batch_size: int = 32
-    td_steps: int = 5
-    discount: float = 0.997
+    td_steps: int = 5  # n of the n-step value targets, discounted by search.discount
     optimizer: Optimizer = Optimizer.adamw
     lr: float = 1e-4
     lr_schedule: LrSchedule = LrSchedule.constant
@@ -256,6 +264,14 @@ RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_ch
                   "train.tf32", "train.prefetch", "train.dist_timeout_s", "env.num_threads", "eval", "logging")
 
 
+# Keys that were removed, with what to set instead: overriding one is an error that says so.
+REMOVED_KEYS = {
+    "train.discount": "was removed: one discount serves the search and the value targets, set search.discount",
+    "train.reanalyze_interval": "was removed (it counted updates): set train.reanalyze_freq, reanalyses per "
+                                "collect phase (1/50: one every 50th phase)",
+}
+
+
 class ConfigError(ValueError):
     """A user error in the configuration; the message names the key."""
 
@@ -278,7 +294,7 @@ _POSITIVE_INTS = {
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
                     "model.simnorm_temperature", "model.support_eps", "train.dist_timeout_s"}
-_UNIT_INTERVAL = {"search.discount", "train.discount", "train.target_momentum", "search.noise_weight",
+_UNIT_INTERVAL = {"search.discount", "train.target_momentum", "search.noise_weight",
                   "train.max_skipped_fraction", "train.sgd_momentum", "train.reanalyze_partition", "model.dropout"}
 
 
@@ -291,8 +307,6 @@ def _get(cfg: Any, dotted: str) -> Any:
 
 def validate(cfg: Any) -> None:
     """Check cross-field constraints and value ranges; raise ``ConfigError`` on the first problem."""
-    from unizero_mt.tasks.registry import check_games
-
     for key in sorted(_POSITIVE_INTS):
         if _get(cfg, key) <= 0:
             raise ConfigError(key, f"must be a positive integer, got {_get(cfg, key)}")
@@ -302,9 +316,10 @@ def validate(cfg: Any) -> None:
     for key in sorted(_UNIT_INTERVAL):
         if not 0 <= _get(cfg, key) <= 1:
             raise ConfigError(key, f"must be in [0, 1], got {_get(cfg, key)}")
-    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.infer_context", "search.c1", "search.dirichlet_alpha",
-                "train.weight_decay", "env.noop_max", "model.encoder_res_blocks", "train.latent_coef",
-                "train.reward_coef", "train.policy_coef", "train.value_coef",
+    for key in ("train.cpu_threads", "train.warmup_env_steps", "search.infer_context", "search.c1",
+                "search.dirichlet_alpha", "train.weight_decay", "env.noop_max", "model.encoder_res_blocks",
+                "model.plane_res_blocks",
+                "train.latent_coef", "train.reward_coef", "train.policy_coef", "train.value_coef",
                 "train.entropy_coef", "logging.progress_interval_s", "eval.max_wall_s"):
         if _get(cfg, key) < 0:
             raise ConfigError(key, f"must be non-negative, got {_get(cfg, key)}")
@@ -347,12 +362,9 @@ def validate(cfg: Any) -> None:
         raise ConfigError("search.infer_context",
                           f"{cfg.search.infer_context} context steps and the root exceed the attention window of "
                           f"train.horizon = {cfg.train.horizon} steps: at most {cfg.train.horizon - 1}")
-    if cfg.search.discount != cfg.train.discount:
-        raise ConfigError("search.discount", f"{cfg.search.discount} differs from train.discount="
-                          f"{cfg.train.discount}; set train.discount (the search follows it)")
     if len(cfg.tasks.games) == 0:
         raise ConfigError("tasks.games", "is empty")
-    check_games(list(cfg.tasks.games))
+    _check_games(list(cfg.tasks.games))
     _check_memory_context(cfg)
     rows_per_slot = cfg.train.buffer_capacity // cfg.env.num_envs
     if rows_per_slot < cfg.train.horizon + cfg.train.td_steps:
@@ -366,16 +378,32 @@ def validate(cfg: Any) -> None:
         raise ConfigError("train.device", f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
 
 
-def _check_memory_context(cfg: Any) -> None:
-    """A VisualMatch suite needs its whole episode in the training window and in the search context."""
-    from unizero_mt.tasks.registry import GAMES
-    from unizero_mt.tasks.visual_match import episode_steps
+def _check_games(games: list[str]) -> None:
+    """Known games, each once; VisualMatch and DMControl tasks do not mix with other games."""
+    for game in games:
+        if game not in GAMES:
+            raise ConfigError("tasks.games", f"unknown game {game!r}; known: {', '.join(GAMES)}")
+    if len(set(games)) != len(games):
+        raise ConfigError("tasks.games", f"lists a game twice: {games}")
+    memory = [game for game in games if GAMES[game].kind == "visual_match"]
+    if memory and len(memory) != len(games):
+        raise ConfigError("tasks.games", "mixes VisualMatch ((3, 5, 5) views) with games of other observations")
+    continuous = [game for game in games if GAMES[game].kind == "dmc"]
+    if continuous and len(continuous) != len(games):
+        raise ConfigError("tasks.games", f"mixes continuous-action DMControl tasks ({', '.join(continuous)}) "
+                          "with discrete-action games")
 
+
+def _check_memory_context(cfg: Any) -> None:
+    """A VisualMatch suite needs UniZero's whole episode in the training window and in the search context.
+    MuZero keeps its own unroll and a context of the root alone: it is the baseline that cannot remember."""
     if not any(GAMES[g].kind == "visual_match" for g in cfg.tasks.games):
         return
     memory = cfg.env.memory_length
     if memory < 0:
         raise ConfigError("env.memory_length", f"must be non-negative, got {memory}")
+    if cfg.model.kind == ModelKind.muzero:
+        return
     episode = episode_steps(memory)
     if cfg.train.horizon < episode:
         raise ConfigError("train.horizon", f"{cfg.train.horizon} steps cannot hold a VisualMatch episode of "

@@ -11,7 +11,7 @@ from pathlib import Path
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from unizero_mt.config import Config, ConfigError, ModelKind, validate
+from unizero_mt.config import REMOVED_KEYS, Config, ConfigError, ModelKind, validate
 from unizero_mt.distributed import RUN_STAMP_ENV
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -65,11 +65,19 @@ def to_typed(cfg: DictConfig, overrides: Sequence[str] = ()) -> Config:
     return typed
 
 
+def check_removed_keys(overrides: Sequence[str]) -> None:
+    """A removed key on the command line exits 2 with one line saying what to set instead (``REMOVED_KEYS``)."""
+    for key in sorted(override_keys(overrides) & REMOVED_KEYS.keys()):
+        print(f"config error: {ConfigError(key, REMOVED_KEYS[key])}", file=sys.stderr)
+        sys.exit(2)
+
+
 def compose(overrides: list[str]) -> Config:
     """The typed config that `python -m unizero_mt.train <overrides>` would run (for launchers and notebooks)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
+    check_removed_keys(overrides)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         return to_typed(hydra_compose(config_name="config", overrides=list(overrides)), overrides)
 
@@ -117,7 +125,8 @@ def preflight(argv: list[str]) -> None:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from unizero_mt.run_folder import RunFolder, RunFolderError
+    from unizero_mt.run_files import RunFolderError
+    from unizero_mt.run_folder import RunFolder
 
     flags = {arg for arg in argv if arg.startswith("-")}
     if flags - {"-m", "--multirun"}:

@@ -1,28 +1,35 @@
 """What a run measures and reports: metrics rows, progress lines of long phases, and optional wandb.
 
-The CSV files these rows go into, and their columns, belong to ``unizero_mt.run_folder``.
+The CSV files these rows go into, and their columns, belong to ``unizero_mt.run_files``.
 """
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from unizero_mt.learn.learner import UpdateResult
-from unizero_mt.learn.losses import LOSS_TERMS
-from unizero_mt.tasks.registry import GAMES, human_normalized_score, is_continuous, max_normalized_score
+from unizero_mt.tasks.normalization import suite_normalization
+from unizero_mt.tasks.registry import human_normalized_score
 
 _LOSS_COLUMNS = {"loss_total": "total", "loss_latent": "latent", "loss_reward": "reward", "loss_policy": "policy",
-                 "loss_value": "value", "policy_entropy": "entropy"}
+                 "loss_value": "value", "policy_entropy": "entropy"}  # train.csv column -> loss term
+
+
+class Update(Protocol):
+    """What a metrics row reads of one update (``learn.learner.UpdateResult``)."""
+
+    skipped: bool  # non-finite: no optimizer step
+    grad_norm: float
+    terms: dict[str, np.ndarray]  # loss term name ("total" too) -> [T_own] per-task values
 
 
 def fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.3f}"
 
 
-def train_rows(update: int, env_steps: int, games: list[str], results: list[UpdateResult]) -> list[dict[str, Any]]:
+def train_rows(update: int, env_steps: int, games: list[str], results: list[Update]) -> list[dict[str, Any]]:
     """One update phase: the mean of each loss term over its finite updates, one row per task, and an
     'all' row that also counts the phase's skipped updates (the only row when every update was skipped)."""
     ok = [r for r in results if not r.skipped]
@@ -30,7 +37,7 @@ def train_rows(update: int, env_steps: int, games: list[str], results: list[Upda
     everything = {**base, "task": "all", "skipped_updates": len(results) - len(ok)}
     if not ok:
         return [{**everything, **dict.fromkeys(_LOSS_COLUMNS, ""), "grad_norm": ""}]
-    terms = {name: np.mean([r.terms[name] for r in ok], axis=0) for name in (*LOSS_TERMS, "total")}  # [T_own]
+    terms = {name: np.mean([r.terms[name] for r in ok], axis=0) for name in _LOSS_COLUMNS.values()}  # [T_own]
     rows = [{**base, "task": game, **{col: float(terms[t][k]) for col, t in _LOSS_COLUMNS.items()},
              "grad_norm": "", "skipped_updates": ""} for k, game in enumerate(games)]
     rows.append({**everything, **{col: float(terms[t].mean()) for col, t in _LOSS_COLUMNS.items()},
@@ -48,20 +55,17 @@ def eval_rows(env_steps: int, returns: dict[str, np.ndarray], updates: int, wall
 def eval_summary(rows: list[dict]) -> dict:
     """Normalized mean/median and returns of one evaluation's rows (one per game; CSV strings work too).
 
-    Scores are human-normalized; a DMControl suite (no human reference) is normalized as return / 1000.
-    ``normalization`` names which.
+    The suite's games are normalized as analysis normalizes them (``tasks.normalization.suite_normalization``);
+    ``normalization`` names how. eval.csv's ``normalized_score`` column stays human-normalized (NaN for games
+    without a human reference).
     """
     tasks = [str(row["task"]) for row in rows]
-    if tasks and all(t in GAMES for t in tasks) and is_continuous(tasks):
-        norm = np.array([float(max_normalized_score(t, float(row["return_mean"]))) for t, row in zip(tasks, rows)])
-        normalization = "return/1000"
-    else:
-        norm = np.array([float(row["normalized_score"]) for row in rows])
-        normalization = "human-normalized"
-    finite = norm[np.isfinite(norm)]  # games without a human reference score have none
+    norm = suite_normalization(tasks)
+    scores = np.array([float(norm.score(t, float(row["return_mean"]))) for t, row in zip(tasks, rows)])
+    finite = scores[np.isfinite(scores)]  # a game whose score is undefined (a random score of 0) has none
     return {"normalized_mean": float(finite.mean()) if finite.size else None,
             "normalized_median": float(np.median(finite)) if finite.size else None,
-            "normalization": normalization,
+            "normalization": norm.label,
             "returns": {row["task"]: float(row["return_mean"]) for row in rows}}
 
 

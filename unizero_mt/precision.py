@@ -21,8 +21,8 @@ from pathlib import Path
 
 import torch
 
+from unizero_mt.atomic_io import write_json_atomic
 from unizero_mt.config import Precision
-from unizero_mt.run_folder import write_json_atomic
 
 NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")  # x86 instructions that compute bf16 (not emulate it)
 REPORTED_FLAGS = ("amx_bf16", "avx512_bf16", "avx512f", "avx2")

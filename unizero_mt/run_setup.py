@@ -7,26 +7,25 @@ import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
-
-import torch
-from omegaconf import OmegaConf
-from omegaconf.errors import OmegaConfBaseException
-
 from typing import Callable
 
 import numpy as np
+import torch
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from unizero_mt.config import Config, ConfigError, MinAtarObs, ModelKind, TargetUpdate
 from unizero_mt.data.replay import TaskReplay, replay_nbytes
 from unizero_mt.learn.learner import Learner
 from unizero_mt.learn.muzero_learner import MuZeroLearner
 from unizero_mt.model.muzero.model import MuZeroModel
-from unizero_mt.model.task_model import TaskModel
 from unizero_mt.model.packed_linear import packed_copy_bytes
 from unizero_mt.model.padded_inputs import TaskDims, prefix_masks
 from unizero_mt.model.representation import ObsSpec
+from unizero_mt.model.task_model import TaskModel
 from unizero_mt.model.unizero.world_model import WorldModel
-from unizero_mt.run_folder import RunFolder, RunFolderError, read_config
+from unizero_mt.run_files import RunFolderError, read_config
+from unizero_mt.run_folder import RunFolder
 from unizero_mt.tasks.factory import action_count
 from unizero_mt.tasks.registry import DMC_TASKS, GAMES, is_continuous
 

@@ -28,7 +28,8 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from unizero_mt.checkpoint import Checkpoint, TrainState, read_checkpoint
+from unizero_mt.atomic_io import write_text_atomic
+from unizero_mt.checkpoint import Checkpoint, read_checkpoint
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import RESUMABLE_KEYS, Config, ConfigError, ModelKind
 from unizero_mt.data.prefetch import Prefetcher
@@ -49,19 +50,9 @@ from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
 from unizero_mt.precision import configure_cuda, precision_choice
-from unizero_mt.run_folder import (
-    EVAL_COLUMNS,
-    TRAIN_COLUMNS,
-    CsvLog,
-    RunFolder,
-    RunFolderError,
-    RunLock,
-    RunRecord,
-    Start,
-    describe_holder,
-    read_rows,
-    write_text_atomic,
-)
+from unizero_mt.run_files import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, RunFolderError, read_rows
+from unizero_mt.run_folder import RunFolder, RunRecord, Start
+from unizero_mt.run_lock import RunLock, describe_holder
 from unizero_mt.run_setup import (
     build_learner,
     build_model,
@@ -72,6 +63,8 @@ from unizero_mt.run_setup import (
     new_replay,
     resolve_device,
 )
+from unizero_mt.seeds import collect_seed, eval_seed, rank_seed
+from unizero_mt.train_state import TrainState
 
 
 class TrainingDiverged(RuntimeError):
@@ -110,7 +103,7 @@ class Trainer:
         tc = cfg.train
         self.all_games = list(cfg.tasks.games)
         self.own = split_tasks(len(self.all_games), ctx)
-        self.seed = tc.seed + 7919 * ctx.rank
+        self.seed = rank_seed(tc.seed, ctx.rank)
         torch.manual_seed(tc.seed)  # identical initial weights on every rank
         self.legal = legal_actions(cfg, device)
         self.model = build_model(cfg, self.legal)
@@ -187,8 +180,8 @@ class Trainer:
         s = self.state
         self.wandb = Wandb(cfg.logging.wandb.value, cfg.logging.wandb_project, self.folder.root, asdict(cfg),
                            self.folder.root.name) if ctx.is_main else None
-        self.actor = Actor(self.model, cfg, self.legal, cfg.env.num_envs, training=True, seed=self.seed + s.env_steps,
-                           tasks=self.own)
+        self.actor = Actor(self.model, cfg, self.legal, cfg.env.num_envs, training=True,
+                           seed=collect_seed(self.seed, s.env_steps), tasks=self.own)
         self.eval_actor: Actor | None = None
         # from the last evaluation eval.csv holds: one a signal cut short is redone at the resume point
         evaluated = [int(float(r["env_steps"])) for r in read_rows(self.folder.eval_file)]
@@ -293,7 +286,7 @@ class Trainer:
         s, ev = self.state, self.cfg.eval
         if self.eval_actor is None:
             self.eval_actor = Actor(self.model, self.cfg, self.legal, ev.episodes, training=False,
-                                    seed=self.seed + 10**6, tasks=self.own)
+                                    seed=eval_seed(self.seed), tasks=self.own)
         progress = Progress("eval", ev.max_episode_steps, "steps", self.cfg.logging.progress_interval_s, self.log)
         ended_at = [0, 0]  # steps, episodes ended
 

@@ -24,15 +24,15 @@ from torch.nn.modules.module import register_module_forward_hook
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count
 
+from unizero_mt.atomic_io import write_json_atomic
 from unizero_mt.model import Context
-from unizero_mt.model.representation import ObsKind
 from unizero_mt.model.heads import TaskLinear
 from unizero_mt.model.packed_linear import MKL_PACKED
+from unizero_mt.model.representation import ObsKind
 from unizero_mt.model.sessions import open_search
 from unizero_mt.model.task_model import TaskModel
 from unizero_mt.precision import autocast, configure_cuda, cpu_info
 from unizero_mt.profiling import busy_time, sync
-from unizero_mt.run_folder import write_json_atomic
 from unizero_mt.run_setup import resolve_device
 
 CAST_MODULES = (nn.Linear, nn.Conv2d, TaskLinear)  # their weights enter matmuls, in bf16 under autocast

@@ -7,7 +7,8 @@ atari8, nlayer 12 (multitask model: D=768, 12 heads, 256 encoder channels), 8 en
 at replay ratio 0.25 (collection and updates alternate in one process; evaluation not included).
 Also times the search tree alone (64 roots x 18 actions x 50 simulations, fake model) both ways a
 search can run, to confirm on the GPU which is faster there, and the recurrent step eager, replayed
-from a captured CUDA graph and under ``torch.compile`` (``bench.step_capture``). Checks first
+from a captured CUDA graph and under ``torch.compile`` (``bench.step_capture``), and the real search
+eager, static-shape and CUDA-graph (``search.static_shapes``, ``search.cuda_graph``). Checks first
 (``bench.gpu_checks``): the bf16 value decoding error and the host syncs of an update, a collection
 step and a reanalyze. Designed to finish
 in a few minutes on an H100-class GPU; ``--quick`` shrinks everything so the same code path can be
@@ -24,7 +25,7 @@ from unizero_mt.bench.collect import measure_collect
 from unizero_mt.bench.common import add_common_args, report, setup
 from unizero_mt.bench.gpu_checks import gpu_checks
 from unizero_mt.bench.search import tree_overhead_both_ways
-from unizero_mt.bench.step_capture import step_ways
+from unizero_mt.bench.step_capture import search_ways, step_ways
 from unizero_mt.bench.train import measure_train
 from unizero_mt.config import SearchConfig
 from unizero_mt.hydra_app import compose
@@ -67,6 +68,7 @@ def main() -> None:
     # A CPU checks the code path eagerly: its compile takes minutes and it has no graphs.
     ways = ("eager",) if args.quick and device.type != "cuda" else ("eager", "cuda_graph", "compile")
     step = run_phase("step", lambda: step_ways(cfg, device, ways), failures)
+    real = run_phase("search", lambda: search_ways(cfg, device), failures)  # eager, static (graph on CUDA)
     collect = run_phase("collect", lambda: measure_collect(cfg, device, steps, warmup=2), failures)
     learn = run_phase("train", lambda: measure_train(cfg, device, updates, warmup=2), failures)
 
@@ -88,6 +90,7 @@ def main() -> None:
         numbers.update({prefix + k: v for k, v in (part or {}).items()
                         if k.startswith(("split_", "recurrent_step_", "update_", "matmul_peak"))})
     numbers.update(step or {})
+    numbers.update(real or {})
     numbers.update(checks or {})
     for way, t in (trees or {}).items():
         numbers.update({f"tree_{way}_us_per_sim": t["us_per_sim"], f"tree_{way}_kernels_per_sim": t["kernels_per_sim"]})

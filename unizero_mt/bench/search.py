@@ -27,13 +27,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from unizero_mt.atomic_io import write_json_atomic
 from unizero_mt.bench.common import OpCounter, cpu_name, sync
 from unizero_mt.config import ModelConfig, SearchConfig
 from unizero_mt.model.context import Context
 from unizero_mt.model.unizero.search_inference import start_search
 from unizero_mt.model.unizero.world_model import WorldModel
 from unizero_mt.profiling import StageTimer, TimedSession
-from unizero_mt.run_folder import write_json_atomic
 from unizero_mt.search.interface import NodeEval, SearchSession, host_driven, tree_size
 from unizero_mt.search.mcts import SearchOutput, run_search
 

@@ -22,7 +22,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-FRAME_SHAPE = (3, 64, 64)
+from unizero_mt.tasks.base import FRAME_SHAPE
+
 _PER_SLOT = ("written", "episode_counter")  # [num_slots] counters, saved whole
 _WHOLE = (*_PER_SLOT, "action_mask")  # arrays saved whole (not per row)
 _CONTINUOUS = ("action_vectors", "root_actions", "action_mask")  # empty for discrete tasks

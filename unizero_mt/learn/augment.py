@@ -12,7 +12,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from unizero_mt.config import Augmentation
-from unizero_mt.model.encoder import FRAME_SHAPE
+from unizero_mt.tasks.base import FRAME_SHAPE
 
 SHIFT_PAD = 4
 

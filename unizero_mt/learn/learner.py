@@ -123,7 +123,7 @@ class Learner:
                                                           w.task_ids, groups)
         bootstrap = self.target.support.to_scalar(value_logits.float())  # [B, H]
         values, value_mask = n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap,
-                                                  n, self.train_cfg.discount, h)
+                                                  n, self.cfg.search.discount, h)
         return target_latents.float(), values, value_mask
 
     def _terms(self, w: DeviceWindows, groups: TaskGroups) -> dict[str, torch.Tensor]:

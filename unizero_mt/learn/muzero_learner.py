@@ -52,7 +52,7 @@ class MuZeroLearner(Learner):
             _, value_logits = self.target.predict(latents, w.task_ids, groups)
         bootstrap = self.target.support.to_scalar(value_logits.float())
         return n_step_value_targets(w.rewards, w.terminal, w.has_action, w.same_episode, bootstrap, n,
-                                    self.train_cfg.discount, h)
+                                    self.cfg.search.discount, h)
 
     def _terms(self, w: DeviceWindows, groups: TaskGroups) -> dict[str, torch.Tensor]:
         h, t, m = self.train_cfg.horizon, self.timer, self.model

@@ -23,8 +23,8 @@ from torch import Tensor, nn
 
 from unizero_mt.config import ModelConfig
 from unizero_mt.model.latent_norm import LatentNormLayer
+from unizero_mt.tasks.base import FRAME_SHAPE
 
-FRAME_SHAPE = (3, 64, 64)
 # Frames per encoder call on a CPU, measured on one core against the whole batch: without
 # gradients 32 (1.9-2.0x faster on 896 frames), with them 64 (1.1-1.25x on 640 frames).
 CPU_CHUNK_NO_GRAD = 32

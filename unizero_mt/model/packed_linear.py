@@ -47,24 +47,25 @@ class PackedLinear(nn.Linear):
         self.use_packed = MKL_PACKED
         self._packed: dict[int, tuple[tuple[int, int], Tensor]] = {}  # rows -> ((weight ptr, version), copy)
 
-    def _packs(self, x: Tensor) -> bool:
+    def _packs(self, x: Tensor, weight: Tensor) -> bool:
         # Under torch.compile the plain product is traced: Inductor cannot lower a packed copy made outside it.
         return (self.use_packed and x.device.type == "cpu" and x.dtype == torch.float32
-                and self.weight.dtype == torch.float32 and not torch.is_grad_enabled() and not _cpu_autocast_on()
+                and weight.dtype == torch.float32 and not torch.is_grad_enabled() and not _cpu_autocast_on()
                 and not _compiling())
 
     def forward(self, x: Tensor) -> Tensor:
+        weight, bias = self.weight, self.bias  # one module attribute lookup each (the search calls this a lot)
         rows = x.numel() // self.in_features
-        if not 0 < rows <= PACK_MAX_ROWS or not self._packs(x):
-            return F.linear(x, self.weight, self.bias)
-        version = (self.weight.data_ptr(), self.weight._version)
+        if not 0 < rows <= PACK_MAX_ROWS or not self._packs(x, weight):
+            return F.linear(x, weight, bias)
+        version = (weight.data_ptr(), weight._version)
         hit = self._packed.pop(rows, None)
         if hit is None or hit[0] != version:
-            hit = (version, torch.ops.mkl._mkl_reorder_linear_weight(self.weight.detach(), rows))
+            hit = (version, torch.ops.mkl._mkl_reorder_linear_weight(weight.detach(), rows))
         self._packed[rows] = hit  # most recent last
         if len(self._packed) > KEPT_ROW_COUNTS:
             del self._packed[next(iter(self._packed))]
-        return torch.ops.mkl._mkl_linear(x, hit[1], self.weight, self.bias, rows)
+        return torch.ops.mkl._mkl_linear(x, hit[1], weight, bias, rows)
 
     def __getstate__(self) -> dict:
         state = super().__getstate__()

@@ -1,6 +1,6 @@
 """The representation network h of a suite: one builder for every kind of observation.
 
-A suite is one kind (``tasks.registry.check_games``), and each kind has its own encoder into the
+A suite is one kind (``config.validate``), and each kind has its own encoder into the
 same normalized latent (SimNorm by default), so the transformer, heads, search and learner never
 see the observation itself:
 
@@ -26,11 +26,12 @@ import torch
 from torch import Tensor, nn
 
 from unizero_mt.config import ModelConfig
-from unizero_mt.model.encoder import FRAME_SHAPE, Encoder
+from unizero_mt.model.encoder import Encoder
 from unizero_mt.model.latent_norm import LatentNormLayer
 from unizero_mt.model.padded_inputs import TaskDims, VectorEncoder
 from unizero_mt.model.plane_encoder import GRID, PlaneEncoder
 from unizero_mt.model.visual_match_encoder import VisualMatchEncoder
+from unizero_mt.tasks.base import FRAME_SHAPE
 from unizero_mt.tasks.visual_match import OBS_SHAPE as VIEW_SHAPE
 
 
@@ -101,7 +102,7 @@ def build_representation(cfg: ModelConfig, spec: ObsSpec) -> nn.Module:
         return VisualMatchEncoder(cfg, norm)
     assert spec.mask is not None
     if spec.kind is ObsKind.planes:
-        return PlaneEncoder(spec.mask, cfg.plane_channels, cfg.latent_dim, norm)
+        return PlaneEncoder(spec.mask, cfg.plane_channels, cfg.latent_dim, norm, cfg.plane_res_blocks)
     num_tasks, width = spec.mask.shape
     dims = TaskDims(spec.mask, torch.ones(num_tasks, 1, dtype=torch.bool))  # the action mask is unused here
     return VectorEncoder(dims, cfg.head_hidden, cfg.latent_dim, norm)

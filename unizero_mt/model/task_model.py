@@ -115,6 +115,13 @@ class TaskModel(nn.Module):
             return SampledNodeEval(reward=reward, policy=policy, value=value)
         return NodeEval(reward=reward, prior_logits=policy, value=value)
 
+    def expansion_eval(self, reward_logits: Tensor, policy: Policy, value_logits: Tensor) -> NodeEval | SampledNodeEval:
+        """``node_eval`` from reward logits [R, bins]: both expectations in one pass over the support."""
+        reward, value = self.support.to_scalar(torch.stack([reward_logits.float(), value_logits.float()]))
+        if isinstance(policy, Gaussian):
+            return SampledNodeEval(reward=reward, policy=policy, value=value)
+        return NodeEval(reward=reward, prior_logits=policy, value=value)
+
     def decide(self, h: Tensor, task_ids: Tensor, groups: TaskGroups) -> tuple[Policy, Tensor]:
         """Decision head at h [B, *S, D]: policy (logits [B, *S, A] or a Gaussian) and value logits [B, *S, bins]."""
         if self.continuous:

@@ -76,6 +76,10 @@ def choose_action(visits: Tensor, prior: Tensor, temperature: float, greedy: boo
 # On the host, trees at least this deep are descended the accelerator way: scoring every node once
 # and pointer doubling beat scoring the path level by level there (``bench search``, peaked prior).
 HOST_DEEP_TREE = 8
+# ... and so are small batches of trees from the start (roots x nodes x slots up to this): scoring them all
+# costs less than the ~20 small ops of each path level (``bench search`` at minatar_cpu's 16 roots x 17 nodes x
+# 6 actions: 1.7 ms per simulation all scored, 2.2 to 2.5 ms level by level on a 2-core EPYC).
+HOST_SMALL_TREE = 4096
 
 
 def simulate(tree: Tree, cfg: SearchConfig, evaluate: Callable[[Selection, Tensor], tuple[Tensor, Tensor, Tensor]],
@@ -87,11 +91,12 @@ def simulate(tree: Tree, cfg: SearchConfig, evaluate: Callable[[Selection, Tenso
     simulation) or the accelerator way (no read).
     """
     r = tree.visits.shape[0]
+    small = tree.edges.shape[0] * tree.edges.shape[1] * tree.edges.shape[3] <= HOST_SMALL_TREE
     tree_depth = 0
     leaf_depths = []
     for k in range(1, cfg.num_simulations + 1):
         sel = select(tree, tree_depth + 1 if on_host else k, k,
-                     score_all_nodes=not on_host or tree_depth >= HOST_DEEP_TREE)
+                     score_all_nodes=not on_host or small or tree_depth >= HOST_DEEP_TREE)
         prior, reward, value = evaluate(sel, torch.full((r,), k, dtype=torch.long, device=tree.visits.device))
         add_node(tree, sel, k, prior, reward, value)
         backup(tree, sel, cfg.discount, cfg.c1, cfg.c2)

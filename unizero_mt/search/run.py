@@ -18,9 +18,13 @@ AnySearchOutput = SearchOutput | SampledSearchOutput
 
 
 def search_roots(session: SearchSession, root: NodeEval | SampledNodeEval, legal: Tensor, cfg: SearchConfig, *,
-           add_noise: bool, greedy: bool, generator: torch.Generator | None = None) -> AnySearchOutput:
-    """``cfg.num_simulations`` simulations from every root; ``legal`` [R, A] applies to discrete actions only."""
+                 add_noise: bool, greedy: bool, generator: torch.Generator | None = None,
+                 on_host: bool | None = None) -> AnySearchOutput:
+    """``cfg.num_simulations`` simulations from every root; ``legal`` [R, A] applies to discrete actions only.
+    ``on_host``: the CPU way or the accelerator way (default: ``interface.host_driven``; a static session's
+    search takes the accelerator way, which reads nothing from the device)."""
     if isinstance(root, NodeEval):
-        return run_search(session, root, legal, cfg, add_noise=add_noise, greedy=greedy, generator=generator)
+        return run_search(session, root, legal, cfg, add_noise=add_noise, greedy=greedy, generator=generator,
+                          on_host=on_host)
     return run_sampled_search(session, root, cfg, add_noise=add_noise, greedy=greedy,  # type: ignore[arg-type]
-                              generator=generator)
+                              generator=generator, on_host=on_host)

@@ -16,33 +16,14 @@ here) and gymnasium's ``SyncVectorEnv`` over ``AtariPreprocessing``.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import gymnasium as gym
 import numpy as np
 
 from unizero_mt.config import EnvBackend, EnvConfig, LifeLoss
-from unizero_mt.data.replay import FRAME_SHAPE
+from unizero_mt.tasks.base import FRAME_SHAPE, EnvStep
 from unizero_mt.tasks.registry import GAMES
 
 FULL_ACTION_SPACE = 18
-
-
-@dataclass
-class EnvStep:
-    """One batched step of any benchmark's envs; DMControl has float32 vectors [N, obs_dim] for frames."""
-
-    obs: np.ndarray  # [N, 3, 64, 64] uint8, the frame to act on next (already reset where an episode ended)
-    reward: np.ndarray  # [N] float32, unclipped game reward
-    train_reward: np.ndarray  # [N] float32, clipped to [-1, 1] when configured
-    terminal: np.ndarray  # [N] bool, no bootstrap past this step (game over, or life loss in training)
-    episode_end: np.ndarray  # [N] bool, the game episode ended (game over or truncation); obs is a reset frame
-    training_end: np.ndarray  # [N] bool, the training episode ended: episode_end, or a life loss (env.life_loss)
-    truncated: np.ndarray  # [N] bool, episode cut by the frame cap
-    final_obs: np.ndarray  # [N, 3, 64, 64] uint8, the last frame of an ended training episode (obs elsewhere;
-    #                        after a life loss the game goes on from it, so it is obs there too)
-    episode_return: np.ndarray  # [N] float64, unclipped return of the ended episode (nan elsewhere)
-    episode_length: np.ndarray  # [N] int64, agent steps of the ended episode (0 elsewhere)
 
 
 def _to_chw(frames: np.ndarray) -> np.ndarray:
@@ -78,7 +59,7 @@ class AtariEnvs:
             )
         else:
             self._env = gym.vector.SyncVectorEnv(
-                [lambda: _make_single(game, cfg, full_action_space) for _ in range(num_envs)],
+                [lambda: make_single_env(game, cfg, full_action_space) for _ in range(num_envs)],
                 autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
             )
         self.num_actions = int(self._env.single_action_space.n)
@@ -148,7 +129,8 @@ class AtariEnvs:
         self._env.close()
 
 
-def _make_single(game: str, cfg: EnvConfig, full_action_space: bool) -> gym.Env:
+def make_single_env(game: str, cfg: EnvConfig, full_action_space: bool) -> gym.Env:
+    """One Atari game through gymnasium's AtariPreprocessing (the gym_sync backend's env, and the action count)."""
     import ale_py
 
     gym.register_envs(ale_py)

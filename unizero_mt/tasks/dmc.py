@@ -27,8 +27,7 @@ import sys
 import numpy as np
 
 from unizero_mt.config import EnvConfig
-from unizero_mt.tasks.atari import EnvStep
-from unizero_mt.tasks.host_stepped import HostSteppedEnvs
+from unizero_mt.tasks.base import EnvStep, HostSteppedEnvs
 from unizero_mt.tasks.registry import DMC_TASKS
 
 

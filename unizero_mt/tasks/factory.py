@@ -2,14 +2,15 @@
 from __future__ import annotations
 
 from unizero_mt.config import EnvConfig
-from unizero_mt.tasks.atari import FULL_ACTION_SPACE, AtariEnvs, _make_single
+from unizero_mt.tasks.atari import FULL_ACTION_SPACE, AtariEnvs, make_single_env
 from unizero_mt.tasks.minatar import NUM_ACTIONS as MINATAR_ACTIONS
 from unizero_mt.tasks.minatar import MinAtarEnvs
 from unizero_mt.tasks.registry import GAMES
 
 
 def make_envs(game: str, num_envs: int, cfg: EnvConfig, *, full_action_space: bool, training: bool, seed: int):
-    """``AtariEnvs``, ``MinAtarEnvs``, ``VisualMatchEnvs`` or ``DmcEnvs`` (same methods: reset, send/recv/step -> EnvStep, close).
+    """``AtariEnvs``, ``MinAtarEnvs``, ``VisualMatchEnvs`` or ``DmcEnvs`` (same methods: reset, send/recv/step ->
+    EnvStep, close).
 
     DMControl envs take continuous actions [N, action_dim] and have no action set or lives.
     """
@@ -41,7 +42,7 @@ def action_count(game: str, cfg: EnvConfig, full_action_space: bool) -> int:
         return len(Environment(GAMES[game].ale_id, sticky_action_prob=0.0).minimal_action_set())
     if full_action_space:
         return FULL_ACTION_SPACE
-    env = _make_single(game, cfg, full_action_space=False)
+    env = make_single_env(game, cfg, full_action_space=False)
     count = int(env.action_space.n)
     env.close()
     return count

@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from unizero_mt.config import EnvConfig, MinAtarObs
-from unizero_mt.tasks.atari import EnvStep
-from unizero_mt.tasks.host_stepped import HostSteppedEnvs
+from unizero_mt.tasks.base import EnvStep, HostSteppedEnvs
 from unizero_mt.tasks.registry import GAMES
 
 NUM_ACTIONS = 6

@@ -137,26 +137,8 @@ class UnknownGameError(ValueError):
     pass
 
 
-def check_games(games: list[str]) -> None:
-    """Raise a ConfigError naming the first game that is not in the registry."""
-    from unizero_mt.config import ConfigError
-
-    for game in games:
-        if game not in GAMES:
-            raise ConfigError("tasks.games", f"unknown game {game!r}; known: {', '.join(GAMES)}")
-    if len(set(games)) != len(games):
-        raise ConfigError("tasks.games", f"lists a game twice: {games}")
-    memory = [game for game in games if GAMES[game].kind == "visual_match"]
-    if memory and len(memory) != len(games):
-        raise ConfigError("tasks.games", f"mixes VisualMatch ((3, 5, 5) views) with games of other observations")
-    continuous = [game for game in games if GAMES[game].kind == "dmc"]
-    if continuous and len(continuous) != len(games):
-        raise ConfigError("tasks.games", f"mixes continuous-action DMControl tasks ({', '.join(continuous)}) "
-                          "with discrete-action games")
-
-
 def is_continuous(games: list[str]) -> bool:
-    """Whether a suite (one kind only, ``check_games``) has continuous actions (DMControl)."""
+    """Whether a suite (one kind only, ``config.validate``) has continuous actions (DMControl)."""
     return bool(games) and all(GAMES[g].kind == "dmc" for g in games)
 
 

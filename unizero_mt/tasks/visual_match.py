@@ -26,8 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from unizero_mt.tasks.atari import EnvStep
-from unizero_mt.tasks.host_stepped import HostSteppedEnvs
+from unizero_mt.tasks.base import EnvStep, HostSteppedEnvs
 
 NUM_ACTIONS = 4
 OBS_SHAPE = (3, 5, 5)

@@ -51,9 +51,20 @@ class Rotary:
         angles = pos.float()[..., None, None] * inv_freq  # [B, T, 1, hd/2]
         return Rotary(angles.cos(), angles.sin())
 
+    def take(self, positions: Tensor) -> Rotary:
+        """The rows of a table ``Rotary.at(arange(L))`` at positions [B, T]: the same numbers as
+        ``Rotary.at(positions)`` (the search builds the table once per session, not twice per expansion)."""
+        return Rotary(self.cos[0][positions], self.sin[0][positions])
+
+    def token(self, i: int) -> Rotary:
+        """The angles of token ``i`` alone, [B, 1, 1, hd/2]."""
+        return Rotary(self.cos[:, i:i + 1], self.sin[:, i:i + 1])
+
     def apply(self, x: Tensor) -> Tensor:
-        """Rotate x [B, T, nh, hd] by its tokens' angles."""
+        """Rotate x [B, T, nh, hd], or queries and keys at once as [B, T, 2, nh, hd], by its tokens' angles."""
         cos, sin = self.cos.to(x.dtype), self.sin.to(x.dtype)
+        if x.dim() == 5:
+            cos, sin = cos[:, :, None], sin[:, :, None]
         x1, x2 = x.chunk(2, dim=-1)
         return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
 
@@ -87,9 +98,10 @@ class CausalSelfAttention(nn.Module):
         """x [B, T, D]; cache [2, B, S, D] of this layer; mask [B, T, start + T] bool (True = attend)."""
         b, t, d = x.shape
         hd = d // self.nhead
-        q, k, v = self.qkv(x).split(d, dim=2)  # [B, T, D] each
-        q = rope.apply(q.view(b, t, self.nhead, hd))
-        k = rope.apply(k.view(b, t, self.nhead, hd)).reshape(b, t, d)
+        qkv = self.qkv(x).view(b, t, 3, self.nhead, hd)
+        q, k = rope.apply(qkv[:, :, :2]).unbind(2)  # [B, T, nh, hd] each, rotated in one pass
+        k = k.reshape(b, t, d)
+        v = qkv[:, :, 2].reshape(b, t, d)
         if cache is not None:
             cache[0, :, start:start + t] = k
             cache[1, :, start:start + t] = v
@@ -110,7 +122,8 @@ class CausalSelfAttention(nn.Module):
             dropout_p=self.dropout if self.training else 0.0,
             is_causal=mask is None,
         )  # [B, nh, T, hd]
-        return self.resid_drop(self.proj(y.transpose(1, 2).reshape(b, t, d)))
+        y = self.proj(y.transpose(1, 2).reshape(b, t, d))
+        return self.resid_drop(y) if self.training else y  # eval: no call at all (the search's hot path)
 
 
 class MLP(nn.Module):
@@ -122,7 +135,8 @@ class MLP(nn.Module):
         self.drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.drop(self.proj(self.act(self.fc(x))))
+        y = self.proj(self.act(self.fc(x)))
+        return self.drop(y) if self.training else y
 
 
 class Block(nn.Module):
@@ -165,10 +179,12 @@ class Transformer(nn.Module):
         return torch.zeros(self.nlayer, 2, batch, length, self.dim, device=device, dtype=dtype)
 
     def forward(self, x: Tensor, positions: Tensor, cache: Tensor | None = None, start: int = 0,
-                mask: Tensor | None = None) -> Tensor:
-        """Token inputs x [B, T, D] at positions [T] or [B, T] -> final hidden states [B, T, D]."""
-        rope = Rotary.at(positions, self.head_dim)
-        x = self.drop(x)
+                mask: Tensor | None = None, rope: Rotary | None = None) -> Tensor:
+        """Token inputs x [B, T, D] at positions [T] or [B, T] -> final hidden states [B, T, D].
+
+        ``rope``: the positions' angles if already at hand (``Rotary.take`` of a table)."""
+        rope = Rotary.at(positions, self.head_dim) if rope is None else rope
+        x = self.drop(x) if self.training else x
         for i, block in enumerate(self.blocks):
             x = block(x, rope, None if cache is None else cache[i], start, mask)
         return self.ln_f(x)

@@ -9,7 +9,7 @@ two tokens, the latent state z_t and the action a_t, at rotary positions 2t and 
 The decision head reads the state tokens (policy p_t, value v_t given z<=t, a<t), the dynamics
 head reads the action tokens (next latent z_{t+1} and reward r_t given z<=t, a<=t).
 
-Two kinds of task suites share this class (a suite is one kind, ``registry.check_games``):
+Two kinds of task suites share this class (a suite is one kind, ``config.validate``):
 
 * discrete actions on frames (Atari) or MinAtar's [C, 10, 10] planes: the suite's encoder
   (``model/representation.py``), an action embedding table and policy logits over the padded action set;
