@@ -16,6 +16,7 @@ env:
   dmc_action_repeat: 2
   dmc_episode_frames: 1000
   minatar_obs: planes
+  memory_length: 60
 model:
   latent_dim: 128
   nlayer: 2
@@ -31,6 +32,7 @@ model:
   heads: per_task
   support_bins: 101
   support_eps: 0.001
+  policy_log_std_min: -5.0
 search:
   num_simulations: 16
   num_sampled_actions: 20
@@ -53,12 +55,13 @@ train:
   adam_beta2: 0.95
   grad_clip: 5.0
   replay_ratio: 0.25
-  reanalyze_interval: 2000
+  reanalyze_freq: 0.02
   reanalyze_batch_size: 160
   reanalyze_partition: 0.75
   target: soft
   target_momentum: 0.05
   hard_update_interval: 100
+  bootstrap_from_window_start: false
   latent_loss: group_kl
   latent_coef: 10.0
   reward_coef: 1.0
@@ -73,15 +76,20 @@ train:
   device: cpu
   precision: auto
   cpu_threads: 0
+  tf32: true
+  prefetch: true
+  dist_timeout_s: 10800.0
   seed: 1
   resume: true
   overwrite: false
   max_skipped_updates: 100
+  max_skipped_fraction: 0.5
   allow_oversubscribe: false
 eval:
   interval: 5000
   episodes: 8
   max_episode_steps: 2000
+  max_wall_s: 3600.0
 logging:
   wandb: disabled
   wandb_project: unizero-mt
