@@ -102,9 +102,22 @@ def wilson(successes: float, n: float, z: float = 1.96) -> tuple[float, float]:
     return centre - half, centre + half
 
 
+LATE_EVALS = 2  # the "late" column pools each run's last this many evaluations: twice the episodes of the last
+
+
+def _pooled(rows: list[dict[str, float]]) -> tuple[float, float, float, float]:
+    """(episodes, success rate, Wilson 95% low, high) of eval rows pooled by their episodes."""
+    n = sum(r["episodes"] for r in rows)
+    wins = sum(r["return_mean"] * r["episodes"] for r in rows)
+    low, high = wilson(wins, n)
+    return n, wins / n, low, high
+
+
 def summary(out: Path) -> Path:
-    """results.md (last-eval success per kind x memory length, episodes pooled over seeds, Wilson 95% CI) and
-    success_vs_steps.png / success_vs_memory.png, from the exported run folders under ``out/runs``."""
+    """results.md and success_vs_steps.png / success_vs_memory.png, from the exported run folders under
+    ``out/runs``: per kind x memory length, the last evaluation's success per seed and pooled over seeds
+    (episodes pooled, Wilson 95% CI), and the last ``LATE_EVALS`` evaluations pooled likewise; a cell whose
+    interval lies above 1/3 (what walking to any block without memory gets) shows memory."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -113,40 +126,46 @@ def summary(out: Path) -> Path:
     runs = sorted(p for p in (out / RUNS_DIR).iterdir() if (p / "metrics" / "eval.csv").is_file())
     if not runs:
         raise LaunchError(f"{out / RUNS_DIR}: no exported runs (run `export` first)")
-    table: dict[tuple[str, int], list[dict[str, float]]] = {}
+    table: dict[tuple[str, int], list[list[dict[str, float]]]] = {}
     fig, ax = plt.subplots(figsize=(6, 4))
     for run in runs:
         kind, memory, seed = run_point(run)
         rows = eval_rows(run)
-        table.setdefault((kind, memory), []).append(rows[-1])
+        table.setdefault((kind, memory), []).append(rows)
         ax.plot([r["env_steps"] for r in rows], [r["return_mean"] for r in rows], label=f"{kind} m={memory} s{seed}")
+    ax.axhline(1 / 3, color="grey", linestyle=":")
     ax.set(xlabel="env steps", ylabel="success rate (greedy eval)", ylim=(-0.02, 1.02))
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "success_vs_steps.png", dpi=120)
-    lines = ["| model.kind | memory_length | env steps | seeds | eval episodes | success | 95% CI (Wilson) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| model.kind | memory_length | env steps | seeds | last eval per seed | last eval pooled (episodes) | "
+             "95% CI (Wilson) | last 2 evals pooled (episodes) | 95% CI (Wilson) | above 1/3 |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for kind in sorted({k for k, _ in table}):
         xs, ys, lo, hi = [], [], [], []
-        for (k, memory), last in sorted(table.items()):
+        for (k, memory), per_seed in sorted(table.items()):
             if k != kind:
                 continue
-            n = sum(r["episodes"] for r in last)
-            wins = sum(r["return_mean"] * r["episodes"] for r in last)
-            low, high = wilson(wins, n)
-            steps = "/".join(str(int(r["env_steps"])) for r in last)
-            lines.append(f"| {kind} | {memory} | {steps} | {len(last)} | {int(n)} | {wins / n:.2f} | "
-                         f"[{low:.2f}, {high:.2f}] |")
-            xs.append(memory), ys.append(wins / n), lo.append(wins / n - low), hi.append(high - wins / n)
+            n, rate, low, high = _pooled([rows[-1] for rows in per_seed])
+            late_n, late, late_low, late_high = _pooled([r for rows in per_seed for r in rows[-LATE_EVALS:]])
+            steps = "/".join(str(int(rows[-1]["env_steps"])) for rows in per_seed)
+            seeds = " / ".join(f"{rows[-1]['return_mean']:.2f}" for rows in per_seed)
+            verdict = "yes" if late_low > 1 / 3 else ("below" if late_high < 1 / 3 else "no")
+            lines.append(f"| {kind} | {memory} | {steps} | {len(per_seed)} | {seeds} | {rate:.2f} ({int(n)}) | "
+                         f"[{low:.2f}, {high:.2f}] | {late:.2f} ({int(late_n)}) | [{late_low:.2f}, {late_high:.2f}] | "
+                         f"{verdict} |")
+            xs.append(memory), ys.append(rate), lo.append(rate - low), hi.append(high - rate)
         ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=kind)
     ax.axhline(1 / 3, color="grey", linestyle=":", label="memoryless (1/3)")
-    ax.set(xlabel="memory length", ylabel="success rate", ylim=(-0.02, 1.02))
+    ax.set(xlabel="memory length", ylabel="success rate, last eval", ylim=(-0.02, 1.02))
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "success_vs_memory.png", dpi=120)
     path = out / "results.md"
-    path.write_text("\n".join(["# VisualMatch: success rate at the last evaluation", "", *lines, ""]))
+    path.write_text("\n".join(["# VisualMatch: success rate at the end of training", "",
+                               "Above 1/3: the Wilson interval of the last 2 evaluations lies above 1/3 (memory); "
+                               "below: under it; no: it contains 1/3.", "", *lines, ""]))
     return path
 
 

@@ -47,5 +47,6 @@ def test_summary_pools_the_last_evaluation_over_seeds(tmp_path: Path):
             "env_steps,task,return_mean,return_std,episodes,normalized_score,updates,wall_time_s\n"
             f"500,VisualMatch,0.0,0.0,4,nan,10,5.0\n1000,VisualMatch,{last},0.4,4,nan,20,10.0\n")
     text = vm.summary(tmp_path).read_text()
-    assert "| unizero | 1 | 1000/1000 | 2 | 8 | 0.50 |" in text
+    # last eval: 3 + 1 of 8 episodes; the last 2 evals: the same 4 of 16; 4/16 has a Wilson interval around 1/3
+    assert "| unizero | 1 | 1000/1000 | 2 | 0.75 / 0.25 | 0.50 (8) | [0.22, 0.78] | 0.25 (16) | [0.10, 0.49] | no |" in text
     assert (tmp_path / "success_vs_memory.png").is_file() and (tmp_path / "success_vs_steps.png").is_file()
