@@ -127,15 +127,22 @@ def summary(out: Path) -> Path:
     if not runs:
         raise LaunchError(f"{out / RUNS_DIR}: no exported runs (run `export` first)")
     table: dict[tuple[str, int], list[list[dict[str, float]]]] = {}
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for run in runs:
-        kind, memory, seed = run_point(run)
+    points = [(run, *run_point(run)) for run in runs]
+    kinds = sorted({kind for _, kind, _, _ in points})
+    memories = sorted({memory for _, _, memory, _ in points})
+    fig, axes = plt.subplots(1, len(kinds), figsize=(5 * len(kinds), 3.8), sharey=True, squeeze=False)
+    for run, kind, memory, seed in points:  # a panel per kind, a colour per memory length, a dash per seed
         rows = eval_rows(run)
         table.setdefault((kind, memory), []).append(rows)
-        ax.plot([r["env_steps"] for r in rows], [r["return_mean"] for r in rows], label=f"{kind} m={memory} s{seed}")
-    ax.axhline(1 / 3, color="grey", linestyle=":")
-    ax.set(xlabel="env steps", ylabel="success rate (greedy eval)", ylim=(-0.02, 1.02))
-    ax.legend(fontsize=7)
+        ax = axes[0, kinds.index(kind)]
+        ax.plot([r["env_steps"] for r in rows], [r["return_mean"] for r in rows], marker="o", markersize=3,
+                color=f"C{memories.index(memory)}", linestyle=("-", "--", ":", "-.")[seed % 4],
+                label=f"m={memory} s{seed}")
+    for ax, kind in zip(axes[0], kinds):
+        ax.axhline(1 / 3, color="grey", linestyle=":", linewidth=1)
+        ax.set(title=kind, xlabel="env steps", ylim=(-0.02, 1.02))
+        ax.legend(fontsize=7)
+    axes[0, 0].set_ylabel("success rate (greedy eval)")
     fig.tight_layout()
     fig.savefig(out / "success_vs_steps.png", dpi=120)
     lines = ["| model.kind | memory_length | env steps | seeds | last eval per seed | last eval pooled (episodes) | "

@@ -30,10 +30,18 @@ def test_inference_takes_the_packed_path_and_matches_linear(shape):
     torch.testing.assert_close(out, F.linear(x, layer.weight, layer.bias), rtol=1e-5, atol=1e-5)
 
 
+OPTIMIZERS = {  # fused AdamW updates in place without moving the weight's version counter
+    "adamw_fused": lambda params: torch.optim.AdamW(params, lr=0.1, fused=True),
+    "adamw_foreach": lambda params: torch.optim.AdamW(params, lr=0.1, foreach=True),
+    "sgd": lambda params: torch.optim.SGD(params, lr=0.1),
+}
+
+
 @needs_mkl
-def test_an_optimizer_step_or_a_state_load_repacks():
+@pytest.mark.parametrize("name", sorted(OPTIMIZERS))
+def test_an_optimizer_step_or_a_state_load_repacks(name):
     layer, x = _layer(), torch.randn(8, 24)
-    opt = torch.optim.AdamW(layer.parameters(), lr=0.1)
+    opt = OPTIMIZERS[name](layer.parameters())
     with torch.no_grad():
         before = layer(x)
     layer(x).square().sum().backward()
@@ -50,6 +58,22 @@ def test_an_optimizer_step_or_a_state_load_repacks():
         assert list(layer._packed) == [3, 5]  # the two most recent row counts
         layer(torch.randn(PACK_MAX_ROWS + 1, 24))
         assert list(layer._packed) == [3, 5]  # big products are not packed
+
+
+@needs_mkl
+def test_the_search_sees_every_update_of_the_projects_optimizer():
+    """The learner's own optimizer (fused AdamW on CPU): after each step, inference uses the new weights."""
+    from unizero_mt.config import TrainConfig
+    from unizero_mt.learn.optimizer import make_optimizer
+
+    layer, x = _layer(), torch.randn(16, 24)
+    opt = make_optimizer(layer, TrainConfig(lr=0.1))
+    for _ in range(3):
+        layer(x).square().sum().backward()
+        opt.step()
+        opt.zero_grad()
+        with torch.no_grad():
+            torch.testing.assert_close(layer(x), F.linear(x, layer.weight, layer.bias), rtol=1e-5, atol=1e-5)
 
 
 def test_training_autocast_and_disabled_packing_use_plain_linear():

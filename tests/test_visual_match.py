@@ -292,3 +292,11 @@ def test_train_smoke_runs_end_to_end(tmp_path, kind):
     assert out.returncode == 0, out.stderr[-2000:]
     rows = list(csv.DictReader(open(run / "metrics" / "eval.csv")))
     assert rows and 0.0 <= float(rows[-1]["return_mean"]) <= 1.0 and int(rows[-1]["updates"]) > 0
+
+    from analysis.visual_match_choices import CHOICE_SEED, block_choices
+
+    counts = block_choices(run, episodes=6)  # [target, outcome]: each episode's first target, counted once
+    fresh = VisualMatchEnvs(6, 1, seed=CHOICE_SEED)  # the same envs as the actor's: their first targets
+    fresh.reset()
+    assert counts.shape == (3, 4) and counts.sum() == 6
+    assert counts.sum(1).tolist() == np.bincount(fresh.target, minlength=3).tolist()

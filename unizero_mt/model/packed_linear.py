@@ -5,8 +5,11 @@ Linear, so each product streams the whole weight for little arithmetic. A genera
 weight into its kernel's panel layout on every call; MKL's packed GEMM does that once and reuses the
 packed copy (``bench model`` measures the recurrent step with and without it). A packed copy is made
 for one number of rows; the two most recent row counts are kept (a search alternates its root step
-and its expansions), and a copy is rebuilt whenever the weight changes (its version counter moves with
-every in-place update: optimizer steps, target-network updates, ``load_state_dict``). Each kept copy
+and its expansions), and a copy is rebuilt whenever the weight may have changed: its version counter moved
+(in-place updates: target-network updates, ``load_state_dict``) or any optimizer stepped since the copy was
+made. The second test is needed because fused optimizers (AdamW's ``fused=True``, the CPU default here)
+update weights in place without moving their version counters; a copy checked by version alone would let
+the search act with the weights of its first call for a whole run. Each kept copy
 adds about one weight's size of resident memory (``packed_copy_bytes``, the bound the run's RAM plan uses;
 a test measures it).
 
@@ -19,10 +22,20 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.optim.optimizer import register_optimizer_step_post_hook
 
 MKL_PACKED = torch.backends.mkl.is_available() and hasattr(torch.ops.mkl, "_mkl_linear")
 PACK_MAX_ROWS = 256  # covers the search's products (16 and 144 rows at the reference config)
 KEPT_ROW_COUNTS = 2
+_optimizer_steps = 0  # optimizer steps taken in this process, by any optimizer (``_count_step``)
+
+
+def _count_step(optimizer: torch.optim.Optimizer, args: tuple, kwargs: dict) -> None:
+    global _optimizer_steps
+    _optimizer_steps += 1
+
+
+register_optimizer_step_post_hook(_count_step)
 
 
 def _cpu_autocast_on() -> bool:
@@ -45,7 +58,7 @@ class PackedLinear(nn.Linear):
     def __init__(self, in_features: int, out_features: int, bias: bool = True):
         super().__init__(in_features, out_features, bias)
         self.use_packed = MKL_PACKED
-        self._packed: dict[int, tuple[tuple[int, int], Tensor]] = {}  # rows -> ((weight ptr, version), copy)
+        self._packed: dict[int, tuple[tuple[int, int, int], Tensor]] = {}  # rows -> ((ptr, version, steps), copy)
 
     def _packs(self, x: Tensor, weight: Tensor) -> bool:
         # Under torch.compile the plain product is traced: Inductor cannot lower a packed copy made outside it.
@@ -58,7 +71,7 @@ class PackedLinear(nn.Linear):
         rows = x.numel() // self.in_features
         if not 0 < rows <= PACK_MAX_ROWS or not self._packs(x, weight):
             return F.linear(x, weight, bias)
-        version = (weight.data_ptr(), weight._version)
+        version = (weight.data_ptr(), weight._version, _optimizer_steps)
         hit = self._packed.pop(rows, None)
         if hit is None or hit[0] != version:
             hit = (version, torch.ops.mkl._mkl_reorder_linear_weight(weight.detach(), rows))

@@ -49,7 +49,7 @@ PALETTE = np.array([
     [160, 32, 240],  # agent: purple
 ], np.uint8)
 
-_MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])  # north, south, west, east: (row, col) deltas
+MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])  # north, south, west, east: (row, col) deltas
 
 
 def _room(rows: list[str]) -> np.ndarray:
@@ -174,7 +174,7 @@ class VisualMatchEnvs(HostSteppedEnvs):
         n = self.num_envs
         every = np.arange(n)
         phase = self.phase()
-        step = self.pos + _MOVES[actions]  # [N, 2]; every room has a wall or ring around its reachable cells
+        step = self.pos + MOVES[actions]  # [N, 2]; every room has a wall or ring around its reachable cells
         cell = self.grid[every, step[:, 0], step[:, 1]]
         blocked = (cell == WALL) | ((phase == 0) & (cell != FLOOR))
         self.pos = np.where(blocked[:, None], self.pos, step)
