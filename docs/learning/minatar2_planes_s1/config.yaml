@@ -18,6 +18,7 @@ env:
   minatar_obs: planes
   memory_length: 60
 model:
+  kind: unizero
   latent_dim: 128
   nlayer: 2
   nhead: 4
@@ -25,6 +26,7 @@ model:
   encoder_channels: 16
   encoder_res_blocks: 1
   plane_channels: 16
+  plane_res_blocks: 0
   latent_norm: simnorm
   simnorm_dim: 8
   simnorm_temperature: 1.0
@@ -32,6 +34,8 @@ model:
   heads: per_task
   support_bins: 101
   support_eps: 0.001
+  ssl_proj_dim: 1024
+  ssl_pred_dim: 512
   policy_log_std_min: -5.0
 search:
   num_simulations: 16
@@ -43,13 +47,20 @@ search:
   temperature: 0.25
   discount: 0.997
   infer_context: 4
+  static_shapes: false
+  cuda_graph: false
 train:
   env_steps: 20000
   horizon: 10
   task_batch_size: 16
   td_steps: 5
-  discount: 0.997
+  optimizer: adamw
   lr: 0.0003
+  lr_schedule: constant
+  lr_boundaries:
+  - 0.5
+  - 0.75
+  sgd_momentum: 0.9
   weight_decay: 0.0001
   adam_beta1: 0.9
   adam_beta2: 0.95
@@ -68,6 +79,7 @@ train:
   policy_coef: 1.0
   value_coef: 0.5
   entropy_coef: 0.0001
+  augmentation: none
   buffer_capacity: 20000
   warmup_env_steps: 1000
   collect_steps_per_iter: 25
