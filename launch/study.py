@@ -19,7 +19,7 @@ unfinished runs from their last checkpoints and skips finished ones, across sess
 
 ``plan`` prints each run's name, group and overrides, each group's parameters, and the wall time projected from
 the busy costs in --bench (``launch.study_plan``); ``bench`` measures them. ``analyze`` copies each run's small
-files (run.json, config.yaml, metrics/*.csv) to OUT/runs, rolls out the multitask model's latents into
+files (run.json, config.yaml, metrics/*.csv, console.log) to OUT/runs, rolls out the multitask model's latents into
 OUT/latents.npz, and draws every figure from those copies, so ``python -m analysis.study docs/study/runs --out
 docs/study`` rebuilds them in a fresh clone.
 """
@@ -32,12 +32,17 @@ from pathlib import Path
 
 from analysis.runs import CONFIG_FILE, RUN_FILE, find_run_dirs
 from launch import study_plan, sweep
+from launch.backends import SUBMITIT_DIR
+from launch.job import LAUNCH_FILE
 from launch.manifest import RUNS_DIR, JobEntry, LaunchError
+from unizero_mt.atomic_io import write_text_atomic
 from unizero_mt.config import Config, TrainConfig
+from unizero_mt.run_files import read_json
 
 PRESET = "+experiment=minatar_study"
 MUZERO = "model.kind=muzero"
 SMALL_FILES = (RUN_FILE, CONFIG_FILE, "metrics/*.csv")
+CONSOLE_FILE = "console.log"
 BENCH_FILE = Path("docs/study/bench.json")
 
 
@@ -174,25 +179,48 @@ def bench(args: argparse.Namespace, overrides: list[str]) -> None:
     print(f"[study] wrote {args.bench}")
 
 
+def console_log(run_dir: Path) -> str:
+    """What the run printed: stdout then stderr of each launcher job that ran it, in launch order (submitit
+    keeps them under the sweep's ``submitit/<job id>/``); empty for a run that no launcher started."""
+    events = read_json(run_dir / LAUNCH_FILE).get("events", [])
+    job_ids = dict.fromkeys(str(e["job_id"]) for e in events if e.get("job_id"))
+    jobs = run_dir.parent.parent / SUBMITIT_DIR
+    parts = []
+    for job in job_ids:
+        for stream in ("out", "err"):
+            log = jobs / job / f"{job}_0_log.{stream}"
+            if log.is_file():
+                parts.append(f"==> job {job}, std{stream} <==\n{log.read_text(errors='replace')}")
+    return "".join(parts)
+
+
 def export(sweep_dir: Path, dest: Path) -> list[Path]:
-    """Copy every run's small files (not checkpoints or replay) to ``dest/<run>/``, replacing ``dest``."""
+    """Copy every run's small files (not checkpoints or replay) and its console log to ``dest/<run>/``.
+
+    Each run's copy replaces its earlier one whole; runs already in ``dest`` that the sweep no longer holds
+    stay, so a study exported session by session keeps the runs committed before."""
     run_dirs = find_run_dirs(sweep_dir / RUNS_DIR if (sweep_dir / RUNS_DIR).is_dir() else sweep_dir)
     if not run_dirs:
         raise LaunchError(f"--sweep-dir {sweep_dir}: no run folders with a {RUN_FILE}")
-    stale = [p for p in dest.iterdir() if not (p / RUN_FILE).is_file()] if dest.is_dir() else []
+    entries = [p for p in dest.iterdir() if not p.name.startswith(".")] if dest.is_dir() else []
+    stale = [p for p in entries if not (p / RUN_FILE).is_file()]
     if stale:
         raise LaunchError(f"--out {dest}: holds {stale[0].name}, which is not a run folder; pick an empty folder")
-    tmp = dest.with_name(dest.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
+    dest.mkdir(parents=True, exist_ok=True)
     for run_dir in run_dirs:
+        tmp = dest / f".{run_dir.name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
         for pattern in SMALL_FILES:
             for path in run_dir.glob(pattern):
-                target = tmp / run_dir.name / path.relative_to(run_dir)
+                target = tmp / path.relative_to(run_dir)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(path, target)
-    shutil.rmtree(dest, ignore_errors=True)
-    tmp.rename(dest)
-    return sorted(dest.iterdir())
+        log = console_log(run_dir)
+        if log:
+            write_text_atomic(tmp / CONSOLE_FILE, log)
+        shutil.rmtree(dest / run_dir.name, ignore_errors=True)
+        tmp.rename(dest / run_dir.name)
+    return sorted(p for p in dest.iterdir() if (p / RUN_FILE).is_file())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -168,3 +168,48 @@ def test_bench_measures_busy_costs_of_each_run_kind(tmp_path):
     cost = data["costs"]["unizero_multitask_suite_nl1"]
     assert cost["roots"] == 2 * 3 and cost["update_busy_s"] > 0 and cost["collect_step_busy_s"] > 0
     assert study_plan.read_bench(tmp_path / "bench.json")["costs"] == data["costs"]
+
+
+def _fake_run(sweep_dir: Path, name: str, job_ids: list[str], env_steps: int) -> Path:
+    """A finished run folder as the launcher leaves it, with each job's submitit logs."""
+    run_dir = sweep_dir / "runs" / name
+    (run_dir / "metrics").mkdir(parents=True)
+    (run_dir / "checkpoints").mkdir()
+    (run_dir / "checkpoints" / "big.pt").write_bytes(b"x" * 64)
+    (run_dir / "run.json").write_text(json.dumps({"status": "done", "env_steps": env_steps}))
+    (run_dir / "config.yaml").write_text("seed: 0\n")
+    (run_dir / "metrics" / "eval.csv").write_text("env_steps,return\n0,1.0\n")
+    events = [{"state": "running", "job_id": j} for j in job_ids] + [{"state": "done"}]
+    (run_dir / "launch.json").write_text(json.dumps({"state": "done", "events": events}))
+    for job in job_ids:
+        logs = sweep_dir / "submitit" / job
+        logs.mkdir(parents=True)
+        (logs / f"{job}_0_log.out").write_text(f"[train] printed by job {job}\n")
+        (logs / f"{job}_0_log.err").write_text(f"warning from job {job}\n")
+    return run_dir
+
+
+def test_export_copies_small_files_and_each_jobs_console_log_and_keeps_earlier_runs(tmp_path):
+    sweep_dir, dest = tmp_path / "sweep", tmp_path / "docs" / "runs"
+    _fake_run(sweep_dir, "nl2_s0", ["101", "205"], 20000)  # started, then resumed by a second job
+    copied = launch_study.export(sweep_dir, dest)
+    assert [p.name for p in copied] == ["nl2_s0"]
+    files = sorted(str(p.relative_to(dest)) for p in dest.rglob("*") if p.is_file())
+    assert files == ["nl2_s0/config.yaml", "nl2_s0/console.log", "nl2_s0/metrics/eval.csv", "nl2_s0/run.json"]
+    log = (dest / "nl2_s0" / "console.log").read_text()
+    order = ["printed by job 101", "warning from job 101", "printed by job 205", "warning from job 205"]
+    assert [log.index(line) for line in order] == sorted(log.index(line) for line in order)
+
+    # the next session's sweep folder is new: it holds another run, and the first one's copy must stay
+    other = tmp_path / "sweep2"
+    _fake_run(other, "nl1_s0", ["300"], 5000)
+    assert [p.name for p in launch_study.export(other, dest)] == ["nl1_s0", "nl2_s0"]
+    assert (dest / "nl2_s0" / "console.log").read_text() == log
+
+
+def test_export_refuses_a_target_that_holds_other_files(tmp_path):
+    sweep_dir, dest = tmp_path / "sweep", tmp_path / "out"
+    _fake_run(sweep_dir, "nl2_s0", ["1"], 100)
+    (dest / "notes").mkdir(parents=True)
+    with pytest.raises(LaunchError, match="notes, which is not a run folder"):
+        launch_study.export(sweep_dir, dest)
