@@ -1,6 +1,6 @@
 """The CPU learning checks (docs/learning.md): multitask training beats random on MinAtar and DMControl.
 
-About 35 and 45 minutes on 2 cores, so they only run with `pytest -m slow`.
+About 20 and 25 minutes on an idle 2-core machine, so they only run with `pytest -m slow`.
 """
 import os
 import subprocess

@@ -27,6 +27,7 @@ model:
   encoder_channels: 256
   encoder_res_blocks: 1
   plane_channels: 16
+  plane_res_blocks: 0
   latent_norm: simnorm
   simnorm_dim: 8
   simnorm_temperature: 1.0
@@ -47,12 +48,13 @@ search:
   temperature: 0.25
   discount: 0.997
   infer_context: 4
+  static_shapes: false
+  cuda_graph: false
 train:
   env_steps: 20000
   horizon: 10
   task_batch_size: 16
   td_steps: 5
-  discount: 0.997
   optimizer: adamw
   lr: 0.0003
   lr_schedule: constant
