@@ -43,6 +43,7 @@ PRESET = "+experiment=minatar_study"
 MUZERO = "model.kind=muzero"
 SMALL_FILES = (RUN_FILE, CONFIG_FILE, "metrics/*.csv")
 CONSOLE_FILE = "console.log"
+FINISHED = ("done", "diverged")  # run.json statuses whose curves are a result
 BENCH_FILE = Path("docs/study/bench.json")
 
 
@@ -195,13 +196,19 @@ def console_log(run_dir: Path) -> str:
 
 
 def export(sweep_dir: Path, dest: Path) -> list[Path]:
-    """Copy every run's small files (not checkpoints or replay) and its console log to ``dest/<run>/``.
+    """Copy every finished run's small files (not checkpoints or replay) and its console log to ``dest/<run>/``.
 
+    A run still training (or stopped, to resume) is left out and named: its half-budget curve is not a result.
     Each run's copy replaces its earlier one whole; runs already in ``dest`` that the sweep no longer holds
     stay, so a study exported session by session keeps the runs committed before."""
-    run_dirs = find_run_dirs(sweep_dir / RUNS_DIR if (sweep_dir / RUNS_DIR).is_dir() else sweep_dir)
-    if not run_dirs:
+    found = find_run_dirs(sweep_dir / RUNS_DIR if (sweep_dir / RUNS_DIR).is_dir() else sweep_dir)
+    if not found:
         raise LaunchError(f"--sweep-dir {sweep_dir}: no run folders with a {RUN_FILE}")
+    status = {run_dir: read_json(run_dir / RUN_FILE).get("status", "?") for run_dir in found}
+    run_dirs = [run_dir for run_dir in found if status[run_dir] in FINISHED]
+    unfinished = [f"{run_dir.name} ({status[run_dir]})" for run_dir in found if run_dir not in run_dirs]
+    if unfinished:
+        print(f"[export] left out {len(unfinished)} unfinished run(s): {', '.join(unfinished)}")
     entries = [p for p in dest.iterdir() if not p.name.startswith(".")] if dest.is_dir() else []
     stale = [p for p in entries if not (p / RUN_FILE).is_file()]
     if stale:

@@ -170,13 +170,13 @@ def test_bench_measures_busy_costs_of_each_run_kind(tmp_path):
     assert study_plan.read_bench(tmp_path / "bench.json")["costs"] == data["costs"]
 
 
-def _fake_run(sweep_dir: Path, name: str, job_ids: list[str], env_steps: int) -> Path:
-    """A finished run folder as the launcher leaves it, with each job's submitit logs."""
+def _fake_run(sweep_dir: Path, name: str, job_ids: list[str], env_steps: int, status: str = "done") -> Path:
+    """A run folder as the launcher leaves it, with each job's submitit logs."""
     run_dir = sweep_dir / "runs" / name
     (run_dir / "metrics").mkdir(parents=True)
     (run_dir / "checkpoints").mkdir()
     (run_dir / "checkpoints" / "big.pt").write_bytes(b"x" * 64)
-    (run_dir / "run.json").write_text(json.dumps({"status": "done", "env_steps": env_steps}))
+    (run_dir / "run.json").write_text(json.dumps({"status": status, "env_steps": env_steps}))
     (run_dir / "config.yaml").write_text("seed: 0\n")
     (run_dir / "metrics" / "eval.csv").write_text("env_steps,return\n0,1.0\n")
     events = [{"state": "running", "job_id": j} for j in job_ids] + [{"state": "done"}]
@@ -189,7 +189,7 @@ def _fake_run(sweep_dir: Path, name: str, job_ids: list[str], env_steps: int) ->
     return run_dir
 
 
-def test_export_copies_small_files_and_each_jobs_console_log_and_keeps_earlier_runs(tmp_path):
+def test_export_copies_finished_runs_small_files_and_console_log_and_keeps_earlier_runs(tmp_path, capsys):
     sweep_dir, dest = tmp_path / "sweep", tmp_path / "docs" / "runs"
     _fake_run(sweep_dir, "nl2_s0", ["101", "205"], 20000)  # started, then resumed by a second job
     copied = launch_study.export(sweep_dir, dest)
@@ -203,8 +203,10 @@ def test_export_copies_small_files_and_each_jobs_console_log_and_keeps_earlier_r
     # the next session's sweep folder is new: it holds another run, and the first one's copy must stay
     other = tmp_path / "sweep2"
     _fake_run(other, "nl1_s0", ["300"], 5000)
+    _fake_run(other, "nl4_s0", ["301"], 2500, status="running")  # still training: not a result yet
     assert [p.name for p in launch_study.export(other, dest)] == ["nl1_s0", "nl2_s0"]
     assert (dest / "nl2_s0" / "console.log").read_text() == log
+    assert "left out 1 unfinished run(s): nl4_s0 (running)" in capsys.readouterr().out
 
 
 def test_export_refuses_a_target_that_holds_other_files(tmp_path):
