@@ -266,7 +266,8 @@ def test_study_smoke_runs_then_analyze_builds_every_figure_and_rebuilds_from_the
         assert (out / f"{stem}.png").stat().st_size > 0, stem
     copied = {p.relative_to(out / "runs").as_posix() for p in (out / "runs").rglob("*") if p.is_file()}
     assert copied == {f"{run}/{f}" for run in jobs for f in ("run.json", "config.yaml", "metrics/eval.csv",
-                                                             "metrics/train.csv")}  # no checkpoints or replay
+                                                             "metrics/train.csv", "console.log")}  # no checkpoints
+    assert all("[train] env_steps" in (out / "runs" / run / "console.log").read_text() for run in jobs)
     latents = tsne.load_latents(out / "latents.npz")
     assert {g: z.shape[0] for g, z in latents.items()} == {"MinAtarBreakout": 40, "MinAtarSpaceInvaders": 40}
     table = pd.read_csv(out / "final_per_game.csv")
