@@ -198,10 +198,10 @@ def test_time_limit_signal_checkpoints_requeues_and_resumes(cluster, tmp_path):
 
 
 def test_killed_job_resumes_on_a_plain_rerun_and_an_external_requeue_is_counted(cluster, tmp_path):
-    """USR2 to the batch shell kills it (the job FAILS, nothing saved); rerunning the sweep command resumes
-    from the periodic checkpoint. Then ``scontrol requeue`` restarts the new job behind submitit's back."""
+    """USR2 to the batch shell kills it and the training process dies with it (the job FAILS, nothing saved);
+    rerunning the sweep command resumes from the periodic checkpoint. Then ``scontrol requeue`` restarts the new
+    job behind submitit's back."""
     sweep_dir = tmp_path / "sweep"
-    # Long enough that an idle machine cannot finish the run between its first checkpoint and the kill.
     overrides = [*BASE, "train.env_steps=240", "eval.interval=1000", "eval.max_episode_steps=10",
                  "train.checkpoint_interval=16"]
     args = [*RESOURCES, "--seeds", "0"]
@@ -210,8 +210,14 @@ def test_killed_job_resumes_on_a_plain_rerun_and_an_external_requeue_is_counted(
     first = read(sweep_dir / "manifest.json")["jobs"][0]["job_id"]
     run_dir = sweep_dir / "runs" / "nl1_s0"
     latest = run_dir / "checkpoints" / "latest"
-    wait_for("a periodic checkpoint", latest.exists)
+    wait_for("a periodic checkpoint", latest.exists, poll=0.05)
+    # An idle machine trains this run in ~5 s: freeze it so it cannot finish before the kill, and kill it
+    # outright, as Slurm's SIGKILL would after KillWait (SIGTERM alone lets the run go on for KillWait).
+    pid = read(run_dir / "launch.json")["pid"]
+    os.kill(pid, signal.SIGSTOP)
+    assert read(run_dir / "run.json")["status"] == "running", "the run finished before it could be stopped"
     sh("scancel", "--signal=USR2", "--batch", first, env=cluster)
+    os.kill(pid, signal.SIGKILL)
     wait_for("the job to end", lambda: queue(cluster, first) == ("", ""))
     assert "JobState=FAILED" in sh("scontrol", "show", "job", first, env=cluster).stdout
     wait_for("the run's lock to be released", lambda: row(sweep_dir, "nl1_s0")["state"] == "interrupted", timeout=60)
