@@ -157,6 +157,7 @@ def test_case4_a_short_run_that_ends_skipping_updates_is_diverged_not_done(tmp_p
     out = train(run, "train.lr=1e6")  # 10 updates owed; the first one makes every later loss non-finite
     assert out.returncode == 3, out.stderr[-3000:]
     assert "diverged: the run ended inside a streak of 9 skipped (non-finite) updates" in out.stderr
+    assert "; 1 update applied in 40 env steps/task" in out.stderr
     info = read_json(run / "run.json")
     assert info["status"] == "diverged" and info["updates"] == 1 and info["env_steps"] == {"Pong": 40, "Boxing": 40}
 

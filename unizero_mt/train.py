@@ -217,7 +217,8 @@ class Trainer:
         why = divergence_at_end(s.learner.updates, s.learner.skipped, s.learner.skipped_in_a_row,
                                 tc.max_skipped_fraction)
         if why:
-            raise TrainingDiverged(f"{why}; {s.learner.updates} updates applied in {s.env_steps} env steps/task. "
+            applied = f"{s.learner.updates} update{'s' if s.learner.updates != 1 else ''} applied"
+            raise TrainingDiverged(f"{why}; {applied} in {s.env_steps} env steps/task. "
                                    "Lower train.lr or check the inputs")
         self.finish()
         return self.summary
