@@ -9,11 +9,13 @@ group without a manifest. Scores are human-normalized when every game has a huma
 when every game is a DMControl task, and random-normalized, (R - R_random) / R_random, otherwise (MinAtar).
 Writes, as PNG, CSV and markdown:
 IQM and mean curves, per-game curves, the final per-game table, scaling with nlayer and parameters,
-the probability that multitask beats single-task, and the t-SNE of the multitask model's latents.
+the probability that UniZero multitask beats single-task, MuZero multitask and its own shallower
+versions, and the t-SNE of the multitask model's latents.
 """
 from __future__ import annotations
 
 import argparse
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +44,7 @@ _SAME_GROUP_KEYS = {"train.seed", "train.cpu_threads", "train.device", "train.re
 _SAME_GROUP_PREFIXES = ("tasks.", "logging.")
 FORMATS = ("png",)
 LATENTS_FILE = "latents.npz"
+_NLAYER = re.compile(r"\bnlayer=(\d+)\b")
 
 
 @dataclass
@@ -118,14 +121,24 @@ def per_game_table(final: pd.DataFrame, score: str, reps: int = 2000, seed: int 
     return pd.DataFrame(rows)
 
 
+def _depth(group: str) -> tuple[int, str] | None:
+    """(nlayer, the label without it) of a group label that names an nlayer; None for one that does not."""
+    match = _NLAYER.search(group)
+    return (int(match.group(1)), _NLAYER.sub("", group)) if match else None
+
+
 def comparison_pairs(final: pd.DataFrame) -> list[tuple[str, str]]:
     """The (X, Y) groups the study compares: each UniZero multitask group against each single-task group and
-    against each multitask group of another world model (the paper's MT vs ST and UniZero vs MuZero)."""
+    against each multitask group of another world model (the paper's MT vs ST and UniZero vs MuZero), then
+    each deeper UniZero multitask group against each shallower one that differs from it in nlayer alone."""
     kinds = final.groupby("group")[["kind", "setting"]].first()
-    x_groups = kinds[(kinds["kind"] == UNIZERO) & (kinds["setting"] == MULTITASK)].index
-    y_groups = kinds[(kinds["setting"] == SINGLE_TASK)
-                     | ((kinds["setting"] == MULTITASK) & (kinds["kind"] != UNIZERO))].index
-    return [(x, y) for x in sorted(x_groups) for y in sorted(y_groups)]
+    x_groups = sorted(kinds[(kinds["kind"] == UNIZERO) & (kinds["setting"] == MULTITASK)].index)
+    y_groups = sorted(kinds[(kinds["setting"] == SINGLE_TASK)
+                            | ((kinds["setting"] == MULTITASK) & (kinds["kind"] != UNIZERO))].index)
+    depth = {g: _depth(g) for g in x_groups}
+    deeper = [(x, y) for x in x_groups for y in x_groups if depth[x] and depth[y]
+              and depth[x][1] == depth[y][1] and depth[x][0] > depth[y][0]]
+    return [(x, y) for x in x_groups for y in y_groups] + deeper
 
 
 def poi_table(final: pd.DataFrame, score: str, reps: int = 2000, seed: int = 0) -> pd.DataFrame:
@@ -177,8 +190,8 @@ def plot_poi(table: pd.DataFrame) -> Figure:
     ax.set_yticks(y, [f"{a}\n> {b}" for a, b in zip(table["x"], table["y"])], fontsize=8)
     ax.set_xlim(0, 1)
     ax.set_ylim(-0.6, len(table) - 0.4)
-    ax.set_xlabel("P(X > Y): a run of X beats a run of Y on a game, averaged over games (95% CI)")
-    ax.set_title("Probability of improvement at the final evaluation", fontsize=10)
+    ax.set_xlabel("P(X > Y): a run of X beats a run of Y on a game, mean over games")
+    ax.set_title("Probability of improvement at the final evaluation (95% CI)", fontsize=10)
     ax.grid(alpha=0.3, axis="x")
     return fig
 
@@ -229,7 +242,8 @@ def results_markdown(study: Study, table: pd.DataFrame, aggregates: pd.DataFrame
     if not poi.empty:
         cells = pd.DataFrame({"X": poi["x"], "Y": poi["y"], "games": poi["n_tasks"],
                               "P(X > Y)": [_ci(*r) for r in zip(poi["value"], poi["low"], poi["high"])]})
-        text += ["\n## Probability of improvement (UniZero multitask X over single-task or MuZero multitask Y)\n",
+        text += ["\n## Probability of improvement (UniZero multitask X over single-task, MuZero multitask or "
+                 "shallower UniZero multitask Y)\n",
                  _markdown(cells)]
     return "\n".join(text)
 

@@ -170,8 +170,9 @@ def test_study_groups_settings_from_the_run_folders_alone(tmp_path):
     assert groups["nl8_s1"] == "multitask nlayer=8" and groups["st_Pong_nl4_s0"] == "single-task nlayer=4"
     assert loaded.score == "normalized_score"  # Atari games have a human reference
     final = study.final_scores(loaded)
-    poi = study.poi_table(final, loaded.score, reps=200).set_index("x")
-    assert poi.loc["multitask nlayer=8", "value"] == 1.0 and poi["n_tasks"].eq(2).all()
+    poi = study.poi_table(final, loaded.score, reps=200).set_index(["x", "y"])
+    assert poi.loc[("multitask nlayer=8", "single-task nlayer=4"), "value"] == 1.0 and poi["n_tasks"].eq(2).all()
+    assert list(poi.index)[-1] == ("multitask nlayer=8", "multitask nlayer=4")  # depth: deeper over shallower
     table = study.per_game_table(final, loaded.score, reps=200).set_index(["group", "task"])
     pong = final[(final.group == "single-task nlayer=4") & (final.task == "Pong")]["return"]
     assert table.loc[("single-task nlayer=4", "Pong"), "return"] == pytest.approx(pong.mean())
@@ -216,6 +217,15 @@ def test_three_group_design_compares_unizero_multitask_with_single_task_and_with
         assert poi.loc[y, "low"] <= poi.loc[y, "value"] <= poi.loc[y, "high"] and poi.loc[y, "n_tasks"] == 2
 
 
+def test_depth_pairs_compare_deeper_with_shallower_multitask_groups_that_differ_in_nlayer_alone():
+    rows = [{"task": "A", "kind": study.UNIZERO, "setting": study.MULTITASK, "group": group, "seed": seed,
+             "score": float(seed)} for group in ("multitask nlayer=1", "multitask nlayer=4", "multitask nlayer=2",
+                                                 "multitask nlayer=2 lr=0.1") for seed in (0, 1)]
+    pairs = study.comparison_pairs(pd.DataFrame(rows))
+    assert pairs == [("multitask nlayer=2", "multitask nlayer=1"), ("multitask nlayer=4", "multitask nlayer=1"),
+                     ("multitask nlayer=4", "multitask nlayer=2")]
+
+
 def test_muzero_runs_group_by_kind_and_are_not_the_scaling_or_tsne_model(tmp_path):
     root = synthetic_study(tmp_path / "s")
     for seed in (0, 1):
@@ -227,7 +237,7 @@ def test_muzero_runs_group_by_kind_and_are_not_the_scaling_or_tsne_model(tmp_pat
     assert groups["mz_s0"] == groups["mz_s1"] == "muzero multitask" and groups["nl4_s0"] == "multitask nlayer=4"
     pairs = study.comparison_pairs(study.final_scores(loaded))
     assert ("multitask nlayer=8", "muzero multitask") in pairs and ("muzero multitask", "single-task nlayer=4") \
-        not in pairs and len(pairs) == 4
+        not in pairs and len(pairs) == 5 and pairs[-1] == ("multitask nlayer=8", "multitask nlayer=4")
     table = study.per_game_table(study.final_scores(loaded), loaded.score, reps=100)
     assert len(study.plot_groups_per_game(table, loaded.score).axes) == 2  # one panel per game
 
