@@ -71,7 +71,8 @@ def test_scaling_notebook_on_a_synthetic_sweep(tmp_path: Path, monkeypatch: pyte
     assert (out / "scaling.csv").is_file()
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if "image/png" in o.get("data", {})]
-    assert len(images) == 3
+    assert len(images) == 4  # curves per game, aggregate, scaling, and P(X > Y) of the deeper multitask groups
+    assert "| multitask nlayer=" in (out / "study" / "results.md").read_text().split("Probability of improvement")[1]
 
 
 def test_tsne_notebook_on_saved_latents(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
