@@ -5,6 +5,7 @@ The real sweep is the study's smoke run (`study_smoke` in conftest.py): multitas
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 import nbformat
@@ -24,6 +25,31 @@ NOTEBOOKS = ROOT / "notebooks"
 def kernel_imports_this_checkout(monkeypatch: pytest.MonkeyPatch) -> None:
     """The kernel starts in notebooks/: put this checkout first, whatever the installed package is."""
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+
+
+def settings(name: str, monkeypatch: pytest.MonkeyPatch) -> dict:
+    """The names a notebook's settings cell (its first code cell) defines, run in notebooks/ as Jupyter would."""
+    for key in [k for k in os.environ if k.startswith("UNIZERO_")]:
+        monkeypatch.delenv(key)
+    monkeypatch.chdir(NOTEBOOKS)
+    cell = next(c for c in nbformat.read(NOTEBOOKS / name, as_version=4).cells if c.cell_type == "code")
+    namespace: dict = {}
+    exec("\n".join(line for line in cell.source.splitlines() if not line.startswith("%")), namespace)
+    return namespace
+
+
+@pytest.mark.parametrize("name", ["scaling.ipynb", "tsne.ipynb"])
+def test_on_the_committed_study_a_notebook_writes_into_a_git_ignored_folder_not_docs(
+        name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    if not (ROOT / "docs" / "study" / "runs").is_dir() or not (ROOT / "docs" / "study" / "latents.npz").is_file():
+        pytest.skip("no committed study in this checkout")
+    defined = settings(name, monkeypatch)
+    source = Path(defined.get("SWEEP_DIR") or defined["LATENTS"]).resolve()
+    out = Path(defined["OUT_DIR"]).resolve().relative_to(ROOT)
+    assert source.is_relative_to(ROOT / "docs" / "study")  # the default input is the committed study
+    assert not out.is_relative_to("docs"), out
+    done = subprocess.run(["git", "check-ignore", "--no-index", "-q", f"{out}/figure.png"], cwd=ROOT)
+    assert done.returncode == 0, f"{out} is not ignored by git"
 
 
 def execute(name: str) -> nbformat.NotebookNode:
