@@ -27,6 +27,7 @@ from unizero_mt.search.run import AnySearchOutput, search_roots
 from unizero_mt.search.sampled import SampledSearchOutput
 from unizero_mt.seeds import task_env_seed
 from unizero_mt.tasks.base import EnvStep
+from unizero_mt.tasks.env_log import EnvLog
 from unizero_mt.tasks.factory import make_envs
 
 
@@ -42,9 +43,8 @@ class Actor:
         self.games = [cfg.tasks.games[k] for k in self.tasks]
         self.num_envs = num_envs
         self.training = training
-        self.envs = [make_envs(game, num_envs, cfg.env, full_action_space=cfg.tasks.full_action_space,
-                               training=training, seed=task_env_seed(seed, k))
-                     for k, game in zip(self.tasks, self.games)]
+        self.logs = [EnvLog(task_env_seed(seed, k)) for k in self.tasks]  # what a checkpoint rebuilds the envs from
+        self.envs = [self._make_envs(game, log.seed) for game, log in zip(self.games, self.logs)]
         self.num_slots = len(self.tasks) * num_envs
         self.slots = torch.arange(self.num_slots, device=self.device)
         self.task_ids = torch.tensor(self.tasks, device=self.device).repeat_interleave(num_envs)  # [S]
@@ -54,11 +54,49 @@ class Actor:
         self.action_dims = [int(n) for n in legal[self.tasks].sum(1).tolist()] if self.continuous else []  # per task
         self.context = ContextWindow(self.num_slots, cfg.search.infer_context, model.latent_dim, self.device,
                                      legal.shape[1] if self.continuous else None)
-        self.obs = self._observations([env.reset() for env in self.envs])  # [S, 3, 64, 64], [S, C, 10, 10] or [S, O]
+        self.obs = self._reset_envs()  # [S, 3, 64, 64], [S, C, 10, 10] or [S, O]
         self._pinned: torch.Tensor | None = None  # the host side of the observations' copy to a GPU
         self.bf16 = uses_bf16(self.device, cfg.train.precision)
         self.timer: StageTimer | None = None  # benchmarks install one to split a step's time
         self.pool = SessionPool(cfg.search) if static_search(cfg.search) else None  # the static/graph way
+
+    def _make_envs(self, game: str, seed: int):
+        return make_envs(game, self.num_envs, self.cfg.env, full_action_space=self.cfg.tasks.full_action_space,
+                         training=self.training, seed=seed)
+
+    def _reset_envs(self) -> np.ndarray:
+        for log in self.logs:
+            log.reset()
+        return self._observations([env.reset() for env in self.envs])
+
+    def state_dict(self) -> dict:
+        """What the next step depends on besides the weights and the RNG streams: the envs (as their logs), the
+        observations to act on, and the inference context."""
+        c = self.context
+        return {"games": self.games, "num_envs": self.num_envs, "logs": [log.state_dict() for log in self.logs],
+                "obs": self.obs.copy(),
+                "context": {"latents": c.latents.cpu(), "actions": c.actions.cpu(), "length": c.length.cpu()}}
+
+    def load_state_dict(self, state: dict) -> list[str]:
+        """Continue from ``state`` (``state_dict``): rebuild each task's envs from their seed and replay their log.
+        Returns the tasks whose replayed envs do not show the saved observations (an env that is not deterministic
+        given its seed and actions): those go on from different states than the saved run's."""
+        if list(state["games"]) != self.games or int(state["num_envs"]) != self.num_envs:
+            raise ValueError(f"actor state of {state['games']} x {state['num_envs']} envs, this actor has "
+                             f"{self.games} x {self.num_envs}")
+        self.obs = np.asarray(state["obs"]).copy()
+        mismatched = []
+        for k, (game, saved) in enumerate(zip(self.games, state["logs"])):
+            log = EnvLog.from_state(saved)
+            self.envs[k].close()
+            self.envs[k], self.logs[k] = self._make_envs(game, log.seed), log
+            replayed = log.replay(self.envs[k])
+            rows = slice(k * self.num_envs, (k + 1) * self.num_envs)
+            if replayed is None or not np.array_equal(self.padded(replayed), self.obs[rows]):
+                mismatched.append(game)
+        for name, saved_tensor in state["context"].items():
+            getattr(self.context, name).copy_(saved_tensor.to(self.device))
+        return mismatched
 
     def padded(self, obs: np.ndarray) -> np.ndarray:
         """One task's observations [N, ...] as the model takes them: vectors zero-padded to [N, O], planes to
@@ -87,7 +125,7 @@ class Actor:
 
     def reset(self) -> None:
         """Start fresh episodes everywhere (envs are seeded once, at construction)."""
-        self.obs = self._observations([env.reset() for env in self.envs])
+        self.obs = self._reset_envs()
         self.context.clear()
 
     @torch.no_grad()
@@ -119,7 +157,9 @@ class Actor:
         with stage(t, "env_step"):
             for k, env in enumerate(self.envs):  # every task's envs step at once, in ale_py's threads
                 rows = actions[k * self.num_envs:(k + 1) * self.num_envs]
-                env.send(rows[:, :self.action_dims[k]] if self.continuous else rows)
+                sent = rows[:, :self.action_dims[k]] if self.continuous else rows
+                self.logs[k].send(sent)
+                env.send(sent)
         with stage(t, "context"):
             self.context.push(self.slots, latents, out.action)
         with stage(t, "env_step"):

@@ -50,7 +50,8 @@ from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
 from unizero_mt.precision import configure_cuda, precision_choice
-from unizero_mt.run_files import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, RunFolderError, read_rows
+from unizero_mt.resume_exactness import resume_differences
+from unizero_mt.run_files import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, RunFolderError, read_config, read_rows
 from unizero_mt.run_folder import RunFolder, RunRecord, Start
 from unizero_mt.run_lock import RunLock, describe_holder
 from unizero_mt.run_setup import (
@@ -127,6 +128,11 @@ class Trainer:
                     _warn(note)
             for change in start.changes:
                 self.log(f"[resume] config change: {change}")
+            if self.ckpt is not None:
+                evaluated = [int(float(r["env_steps"])) for r in read_rows(folder.eval_file)]
+                for reason in resume_differences(read_config(folder.root), cfg, int(self.ckpt.state["env_steps"]),
+                                                 int(self.ckpt.state["learner"]["updates"]), evaluated):
+                    _warn(f"[resume] {reason}")
         self.record: RunRecord | None = None
 
     @contextmanager
@@ -183,6 +189,7 @@ class Trainer:
         self.actor = Actor(self.model, cfg, self.legal, cfg.env.num_envs, training=True,
                            seed=collect_seed(self.seed, s.env_steps), tasks=self.own)
         self.eval_actor: Actor | None = None
+        self.restore_actors()
         # from the last evaluation eval.csv holds: one a signal cut short is redone at the resume point
         evaluated = [int(float(r["env_steps"])) for r in read_rows(self.folder.eval_file)]
         last_eval = max((n for n in evaluated if n <= s.env_steps), default=0)
@@ -192,6 +199,32 @@ class Trainer:
         self.last_norm_mean = self.record.info["last_normalized_mean"] if self.record else None
         self.recent_returns: list[list[float]] = [[] for _ in self.own]
         self.summary: dict = {}
+
+    def restore_actors(self) -> None:
+        """Give the actors the state the checkpoint kept (building the eval actor now if the saved run had one), so
+        their envs, observations and contexts continue where the saved run's were; say in one line where they
+        cannot, since from there the run is not the one an uninterrupted run would be."""
+        s = self.state
+        s.actors["collect"] = self.actor
+        saved, s.actor_states = s.actor_states, {}
+        if s.env_steps and "collect" not in saved:
+            _warn(f"[resume] the checkpoint holds no env state (saved by another number of processes or by older "
+                  f"code): the training envs start new episodes (seed {collect_seed(self.seed, s.env_steps)}), so "
+                  "the run is not bit for bit the one an uninterrupted run would give")
+        if "eval" in saved:
+            if int(saved["eval"]["num_envs"]) == self.cfg.eval.episodes:
+                self.eval_actor = s.actors["eval"] = self.new_eval_actor()
+            else:
+                saved.pop("eval")  # eval.episodes changed: the evaluation envs start afresh
+        for role, state in saved.items():
+            for game in s.actors[role].load_state_dict(state):
+                _warn(f"[resume] {game}: its {role} envs, rebuilt from their seed and replayed, do not show the saved "
+                      "observations (the env is not deterministic): they go on from other states than the saved "
+                      "run's")
+
+    def new_eval_actor(self) -> Actor:
+        return Actor(self.model, self.cfg, self.legal, self.cfg.eval.episodes, training=False,
+                     seed=eval_seed(self.seed), tasks=self.own)
 
     def run(self) -> dict:
         """Algorithm 1 until every task has train.env_steps; returns the final evaluation's summary."""
@@ -286,8 +319,7 @@ class Trainer:
         """Greedy MCTS episodes of every task; one eval.csv row per task."""
         s, ev = self.state, self.cfg.eval
         if self.eval_actor is None:
-            self.eval_actor = Actor(self.model, self.cfg, self.legal, ev.episodes, training=False,
-                                    seed=eval_seed(self.seed), tasks=self.own)
+            self.eval_actor = self.state.actors["eval"] = self.new_eval_actor()
         progress = Progress("eval", ev.max_episode_steps, "steps", self.cfg.logging.progress_interval_s, self.log)
         ended_at = [0, 0]  # steps, episodes ended
 

@@ -1,7 +1,9 @@
 """The training state: everything a run carries from one update phase to the next, and its checkpoint.
 
 ``TrainState.save`` writes a checkpoint of it (``checkpoint`` reads one back, ``RunFolder.publish`` puts it
-in place); ``TrainState.load`` continues from one exactly: weights, learner, counters, RNG streams, replay.
+in place); ``TrainState.load`` continues from one exactly: weights, learner, counters, RNG streams, replay,
+and the actors' envs, observations and inference contexts (``collect.Actor.state_dict``), which the trainer
+hands back to the actors it builds (``actor_states``).
 """
 from __future__ import annotations
 
@@ -38,6 +40,9 @@ class TrainState:
     started: float = field(default_factory=time.time)
     saves: int = 0
     batches: Any = None  # the update phase's Prefetcher while one runs: its rng_state is the one to save
+    # The actors whose state a checkpoint keeps, by role ("collect", and "eval" once built): collect.Actor
+    actors: dict[str, Any] = field(default_factory=dict)
+    actor_states: dict[str, dict] = field(default_factory=dict)  # read from the checkpoint, for the actors to load
 
     def wall_time_s(self) -> float:
         return self.wall_before_s + time.time() - self.started
@@ -54,7 +59,8 @@ class TrainState:
         return {"numpy_rng": rng, "search_rng": self.search_rng.get_state(),
                 "torch_rng": torch.get_rng_state(), **device_rng_state(self.search_rng.device),
                 "tasks": self.games, "weights_sha1": weights_digest(self.model),
-                "collected": {g: int(r.written.sum()) for g, r in zip(self.games, self.replays)}}
+                "collected": {g: int(r.written.sum()) for g, r in zip(self.games, self.replays)},
+                "actors": {role: actor.state_dict() for role, actor in self.actors.items()}}
 
     def load(self, folder: RunFolder, ckpt: Checkpoint) -> None:
         """Continue from ``ckpt``: weights, learner, counters, RNG streams and replay."""
@@ -66,13 +72,15 @@ class TrainState:
             self.search_rng.set_state(ckpt.rank_state["search_rng"])
             torch.set_rng_state(ckpt.rank_state["torch_rng"])
             restore_device_rng(ckpt.rank_state, self.search_rng.device)
+            self.actor_states = dict(ckpt.rank_state.get("actors", {}))
         for replay in self.replays:
             def load_replay(path: Path, replay: TaskReplay = replay) -> None:
                 with np.load(path) as data:  # read array by array: one array's copy at a time
                     replay.load_state_dict(data)
 
             read_file(folder, ckpt.step, f"replay_{replay.task_id}.npz", load_replay)
-            replay.start_episodes()
+            if "collect" not in self.actor_states:  # the envs start new episodes: the replay's streams break here
+                replay.start_episodes()
 
     def save(self, folder: RunFolder, keep: int, progress_s: float, log: Callable[[str], None]) -> Path:
         """Write a checkpoint of this state and publish it; safe to call from a preemption signal handler."""
