@@ -5,6 +5,7 @@ defaults:
   - base_config
   - tasks: atari8
   - model: multitask
+  - override hydra/help: unizero  # `--help`: presets and groups (generated: python -m unizero_mt.config_doc)
   - _self_
 
 hydra:

@@ -18,10 +18,10 @@ from unizero_mt.tasks.visual_match import episode_steps
 
 
 class LatentNorm(str, Enum):
-    simnorm = "simnorm"
-    softmax = "softmax"
-    sigmoid = "sigmoid"
-    none = "none"
+    simnorm = "simnorm"  # a softmax in each group of model.simnorm_dim dims (the paper's SimNorm)
+    softmax = "softmax"  # one softmax over the whole latent
+    sigmoid = "sigmoid"  # elementwise sigmoid
+    none = "none"  # no normalization
 
 
 class ModelKind(str, Enum):
@@ -45,8 +45,8 @@ class Augmentation(str, Enum):
 
 
 class HeadSharing(str, Enum):
-    per_task = "per_task"
-    shared = "shared"
+    per_task = "per_task"  # one set of dynamics and decision heads per task (the paper's multitask model)
+    shared = "shared"  # one set for all tasks
 
 
 class LatentLoss(str, Enum):
@@ -57,21 +57,21 @@ class LatentLoss(str, Enum):
 
 
 class TargetUpdate(str, Enum):
-    soft = "soft"
-    hard = "hard"
-    none = "none"
+    soft = "soft"  # after each update the target moves train.target_momentum of the way to the online weights
+    hard = "hard"  # a copy of the online weights every train.hard_update_interval updates
+    none = "none"  # the online model gives the targets
 
 
 class Precision(str, Enum):
     auto = "auto"  # bf16 where faster: CUDA with bf16; AMX/AVX512_BF16 CPUs where a GEMM measures it so
-    fp32 = "fp32"
-    bf16 = "bf16"
+    fp32 = "fp32"  # fp32 throughout (TF32 matmuls on Ampere and newer GPUs unless train.tf32=false)
+    bf16 = "bf16"  # bf16 autocast
 
 
 class WandbMode(str, Enum):
-    disabled = "disabled"
-    offline = "offline"
-    online = "online"
+    disabled = "disabled"  # no Weights & Biases logging
+    offline = "offline"  # W&B files in the run folder, for `wandb sync` later
+    online = "online"  # streamed to the W&B server
 
 
 class LifeLoss(str, Enum):
@@ -98,9 +98,9 @@ class EnvBackend(str, Enum):
 class TasksConfig:
     """Which games are trained together; ``full_action_space`` gives all games the 18 actions."""
 
-    name: str = MISSING
-    games: list[str] = MISSING
-    full_action_space: bool = True
+    name: str = MISSING  # the suite's name; runs go to runs/<name>/ by default
+    games: list[str] = MISSING  # the games one model trains on, by their names in tasks/registry.py
+    full_action_space: bool = True  # false: each game's minimal action set (the single-task files)
 
 
 @dataclass
@@ -110,8 +110,8 @@ class EnvConfig:
     backend: EnvBackend = EnvBackend.ale_vector
     num_envs: int = 8  # per task
     frame_skip: int = 4
-    noop_max: int = 30
-    max_episode_frames: int = 108_000
+    noop_max: int = 30  # up to this many no-op actions at an episode's start (Atari, MinAtar)
+    max_episode_frames: int = 108_000  # an episode's cap, in frames
     life_loss: LifeLoss = LifeLoss.episode  # training envs only (LightZero's episodic life); returns span all lives
     clip_rewards: bool = True  # training reward only; reported returns are unclipped
     num_threads: int = 1  # ALE threads per task's vector env
@@ -129,21 +129,21 @@ class ModelConfig:
     """World model (section 3.2, appendix B.2); multitask size of section 4.3."""
 
     kind: ModelKind = ModelKind.unizero  # muzero: conf/model_kind/muzero.yaml's hyperparameters come with it
-    latent_dim: int = 768
-    nlayer: int = 12
-    nhead: int = 12
-    dropout: float = 0.1
-    encoder_channels: int = 256
-    encoder_res_blocks: int = 1
+    latent_dim: int = 768  # D: the latent state's width, and the transformer's
+    nlayer: int = 12  # transformer layers (MuZero: residual blocks of its dynamics trunk)
+    nhead: int = 12  # attention heads
+    dropout: float = 0.1  # in the transformer's attention and residual branches
+    encoder_channels: int = 256  # the frame encoder's conv width
+    encoder_res_blocks: int = 1  # extra residual blocks at the frame encoder's 8x8 stage
     plane_channels: int = 16  # MinAtar planes: the 3x3 conv's width (MinAtar's own baselines use 16)
     plane_res_blocks: int = 0  # MinAtar planes: residual blocks after that conv (model/plane_encoder.py)
     latent_norm: LatentNorm = LatentNorm.simnorm
     simnorm_dim: int = 8
     simnorm_temperature: float = 1.0
-    head_hidden: int = 768
+    head_hidden: int = 768  # hidden width of the heads' MLPs (DMControl: also of the observation MLP)
     heads: HeadSharing = HeadSharing.per_task
     support_bins: int = 101  # value/reward categorical support (-50..50 after h(x))
-    support_eps: float = 0.001
+    support_eps: float = 0.001  # eps of the squashing h(x) = sign(x)(sqrt(|x| + 1) - 1) + eps x
     ssl_proj_dim: int = 1024  # MuZero's SSL projection width (LightZero's Atari MuZero), training only
     ssl_pred_dim: int = 512  # hidden width of its prediction head
     # Continuous actions' Gaussian log-std floor (model/gaussian_policy.py): LightZero's -20 lets a node's K samples
@@ -168,7 +168,7 @@ class SearchConfig:
     # search to float rounding. cuda_graph also replays it from a captured CUDA graph (static shapes off CUDA).
     # Off until ``bench gpu`` measures the graph faster on a real GPU.
     static_shapes: bool = False
-    cuda_graph: bool = False
+    cuda_graph: bool = False  # replay the static step from a captured CUDA graph
 
 
 @dataclass
@@ -183,7 +183,7 @@ class TrainConfig:
     lr: float = 1e-4
     lr_schedule: LrSchedule = LrSchedule.constant
     lr_boundaries: list[float] = field(default_factory=lambda: [0.5, 0.75])  # fractions of the run's updates
-    sgd_momentum: float = 0.9
+    sgd_momentum: float = 0.9  # with train.optimizer=sgd
     weight_decay: float = 1e-4  # on weight matrices and conv kernels only (learn/optimizer.py)
     adam_beta1: float = 0.9  # AdamW betas as LightZero's UniZero (nanoGPT): (0.9, 0.95)
     adam_beta2: float = 0.95
@@ -215,13 +215,13 @@ class TrainConfig:
     collect_steps_per_iter: int = 400  # batched steps (every env of every task once) between update phases
     checkpoint_interval: int = 20_000  # env steps per task
     keep_checkpoints: int = 2  # newest saves kept; the older one is the fallback if the newest is damaged
-    device: str = "auto"
+    device: str = "auto"  # auto: CUDA when there is one, else CPU; or cpu, cuda, cuda:N
     precision: Precision = Precision.auto
     cpu_threads: int = 0  # torch CPU threads; 0: half this process's share of the allocated cores (run_setup)
     tf32: bool = True  # fp32 matmuls and convolutions in TF32 on Ampere and newer GPUs; false: IEEE fp32
     prefetch: bool = True  # on a GPU, gather and pin the next minibatch in a thread while the update runs
     dist_timeout_s: float = 10800.0  # torchrun collectives; must outlast eval.max_wall_s and a checkpoint's writes
-    seed: int = 0
+    seed: int = 0  # every random stream of the run starts from it (seeds.py)
     resume: bool = True  # continue from the run folder's checkpoint; false there is an error unless overwrite
     overwrite: bool = False  # with resume=false: move the folder's run into overwritten/<time>/, start afresh
     max_skipped_updates: int = 100  # consecutive non-finite updates after which the run stops as diverged
@@ -241,8 +241,9 @@ class EvalConfig:
 @dataclass
 class LoggingConfig:
     wandb: WandbMode = WandbMode.disabled
-    wandb_project: str = "unizero-mt"
-    progress_interval_s: float = 10.0
+    wandb_project: str = "unizero-mt"  # the W&B project
+    progress_interval_s: float = 10.0  # between progress lines; a longer update phase, evaluation or checkpoint write
+    # prints one too
 
 
 @dataclass
