@@ -55,9 +55,9 @@ def test_train_bench_split_covers_the_update(suite):
     # Every stage ran and was timed; "dynamics" is MuZero's unroll, which a UniZero update does not have.
     assert stages["dynamics"] == 0 and all(v > 0 for k, v in stages.items() if k not in ("sample", "dynamics")), stages
     total = numbers["split_update_s"]
-    # The named stages hold most of it: at this tiny size the glue between them reached 27% under load
-    # (dmc3); at the presets 1-9% (docs/bench/tier/run1).
-    assert sum(stages.values()) == pytest.approx(total, rel=0.35)
+    # How much of the update the named stages hold is the bench's reading, not a test's (it depends on the
+    # machine's load: at this tiny size the glue between them reached 27% under load, at the presets 1-9%,
+    # docs/bench/tier/run1); here only that the split adds up.
     assert sum(stages.values()) + numbers["split_other_s"] == pytest.approx(total, rel=1e-9)
     assert numbers["split_pass_slowdown"] == pytest.approx(total / numbers["seconds_per_update"], rel=1e-6)
 

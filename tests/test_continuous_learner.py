@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from unizero_mt.config import Config, ModelConfig, TasksConfig
+from unizero_mt.config import Config, ModelConfig, Precision, TasksConfig
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner
 from unizero_mt.learn.losses import sampled_policy_loss
@@ -51,6 +51,7 @@ def test_the_loss_moves_the_policy_toward_the_most_visited_sample():
 
 def make():
     cfg = Config(tasks=TasksConfig(name="dmc2", games=GAMES), model=TINY)
+    cfg.train.precision = Precision.fp32  # not auto, which depends on the host's CPU
     cfg.search.num_simulations = 3
     cfg.search.num_sampled_actions = K
     cfg.search.infer_context = 2

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from unizero_mt.config import Config, ModelConfig, TargetUpdate, TasksConfig
+from unizero_mt.config import Config, ModelConfig, Precision, TargetUpdate, TasksConfig
 from unizero_mt.data.replay import TaskReplay, sample_balanced
 from unizero_mt.learn.learner import Learner, updates_due
 from unizero_mt.learn.optimizer import decay_split
@@ -14,8 +14,10 @@ from unizero_mt.model.unizero.world_model import WorldModel
 TINY = ModelConfig(latent_dim=32, nlayer=1, nhead=2, encoder_channels=8, head_hidden=32)
 
 
-def make(target: TargetUpdate = TargetUpdate.soft):
+def make(target: TargetUpdate = TargetUpdate.soft, precision: Precision = Precision.fp32):
+    """Precision pinned: ``auto`` would pick fp32 or bf16 by the host's CPU."""
     cfg = Config(tasks=TasksConfig(name="t", games=["Pong", "Boxing"]), model=TINY)
+    cfg.train.precision = precision
     cfg.train.target = target
     cfg.train.hard_update_interval = 2
     cfg.search.num_simulations = 3
@@ -41,8 +43,10 @@ def params(module):
     return torch.cat([p.detach().flatten() for p in module.parameters()])
 
 
-def test_soft_target_is_an_ema_with_momentum_005():
-    cfg, model, learner = make(TargetUpdate.soft)
+@pytest.mark.parametrize("precision", [Precision.fp32, Precision.bf16])
+def test_soft_target_is_an_ema_with_momentum_005(precision):
+    cfg, model, learner = make(TargetUpdate.soft, precision)
+    assert learner.bf16 is (precision is Precision.bf16)
     before = params(learner.target).clone()
     out = learner.update(windows(cfg))
     assert not out.skipped and learner.updates == 1
@@ -102,10 +106,11 @@ def test_adamw_decays_weight_matrices_and_conv_kernels_only():
     assert decay_split(model) == ([n for n in names.values() if n in decayed], [n for n in names.values() if n in plain])
 
 
-def test_learner_state_round_trips_and_training_continues_identically():
-    cfg, model, learner = make()
+@pytest.mark.parametrize("precision", [Precision.fp32, Precision.bf16])
+def test_learner_state_round_trips_and_training_continues_identically(precision):
+    cfg, model, learner = make(precision=precision)
     learner.update(windows(cfg))
-    _, model2, learner2 = make()
+    _, model2, learner2 = make(precision=precision)
     model2.load_state_dict(model.state_dict())
     learner2.load_state_dict(copy.deepcopy(learner.state_dict()))
     assert learner2.optimizer.param_groups[0]["weight_decay"] == 1e-4 and learner2.updates == 1

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from unizero_mt.config import Augmentation, Config, LrSchedule, ModelConfig, Optimizer, SearchConfig, TargetUpdate
+from unizero_mt.config import Augmentation, Config, LrSchedule, ModelConfig, Optimizer, Precision, SearchConfig
+from unizero_mt.config import TargetUpdate
 from unizero_mt.config import TasksConfig
 from unizero_mt.data.replay import Windows
 from unizero_mt.learn.augment import random_shift
@@ -29,6 +30,7 @@ A = 4
 def make(horizon=3, td_steps=1, target=TargetUpdate.hard, interval=100, augmentation=Augmentation.none):
     cfg = Config(tasks=TasksConfig(name="t", games=["Pong", "Boxing"]), model=TINY)
     tc = cfg.train
+    tc.precision = Precision.fp32  # not auto, which depends on the host's CPU
     tc.augmentation = augmentation
     tc.horizon, tc.td_steps, tc.target, tc.hard_update_interval = horizon, td_steps, target, interval
     tc.optimizer, tc.lr, tc.latent_coef, tc.value_coef, tc.entropy_coef = Optimizer.sgd, 0.2, 2.0, 0.25, 0.0
