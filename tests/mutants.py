@@ -37,6 +37,7 @@ SKIP = {".git", ".venv", "runs", "outputs", "multirun", "__pycache__", ".pytest_
 UZ = "tests/test_invariants_unizero.py"
 MZ = "tests/test_invariants_muzero.py"
 ACT = "tests/test_invariants_acting.py"
+GPU = "tests/test_invariants_cuda.py"
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,8 @@ CATALOGUE: tuple[Mutant, ...] = (
            "unizero_mt/model/packed_linear.py",
            (edit("version = (weight.data_ptr(), weight._version, _optimizer_steps)",
                  "version = (weight.data_ptr(), weight._version, 0)"),),
-           (f"{ACT}::test_update_phase_changes_the_weights_the_actor_searches_with",)),
+           (f"{ACT}::test_update_phase_changes_the_weights_the_actor_searches_with",
+            f"{GPU}::test_graphed_search_equals_eager_after_a_fused_adamw_step_between_replays")),
     Mutant("resume_without_weights", "a resumed run keeps its fresh weights", "unizero_mt/train_state.py",
            (edit('self.model.load_state_dict(ckpt.state["model"])', "pass"),),
            (f"{ACT}::test_checkpoint_restores_the_weights_and_one_more_update_is_the_same",)),

@@ -68,7 +68,7 @@ def test_every_term_is_computed_against_its_own_steps_target(uz: Built):
     np.testing.assert_allclose(result.terms["latent"], per_task_mean(steps, w.task_ids), rtol=1e-4, atol=1e-6)
 
 
-def changed_terms(uz: Built, base: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> set[str]:
+def changed_terms(base: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> set[str]:
     return {t for t in LOSS_TERMS if not np.allclose(base[t], other[t], rtol=1e-6, atol=1e-7)}
 
 
@@ -83,19 +83,19 @@ def test_each_term_moves_with_its_own_target_and_only_then(uz_trained: Built):
 
     policy = w.policy.copy()
     policy[:, h - 1] = np.roll(policy[:, h - 1], 1, axis=0)  # another window's target at the last step
-    assert changed_terms(uz, base, terms(policy=policy)) == {"policy"}
+    assert changed_terms(base, terms(policy=policy)) == {"policy"}
     unused = w.policy.copy()
     unused[:, h:] = np.roll(unused[:, h:], 1, axis=0)  # rows past the horizon are no step's policy target
-    assert changed_terms(uz, base, terms(policy=unused)) == set()
+    assert changed_terms(base, terms(policy=unused)) == set()
     rewards = w.rewards.copy()
     rewards[:, h - 1] += 2.0  # r_{H-1}: the reward target of step H-1 and in the n-step values
-    assert changed_terms(uz, base, terms(rewards=rewards)) == {"reward", "value"}
+    assert changed_terms(base, terms(rewards=rewards)) == {"reward", "value"}
     rewards = w.rewards.copy()
     rewards[:, h + n - 1] += 2.0  # the window's last reward enters no target
-    assert changed_terms(uz, base, terms(rewards=rewards)) == set()
+    assert changed_terms(base, terms(rewards=rewards)) == set()
     moved = copy.deepcopy(uz.learner)
     perturb_(moved.target)  # the target network alone: next-latent targets and bootstrap values
-    assert changed_terms(uz, base, probe(moved, w).terms) == {"latent", "value"}
+    assert changed_terms(base, probe(moved, w).terms) == {"latent", "value"}
 
 
 def test_value_bootstrap_comes_from_the_target_network(uz_trained: Built):
