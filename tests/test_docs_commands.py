@@ -3,13 +3,17 @@
 - `python -m unizero_mt.train ...` (also under torchrun, and each job of a `-m` sweep) composes and validates
   as `--cfg job` would, its `hydra.*` overrides included; so do the Hydra overrides after `--` of
   `bench collect` and `bench train`, which compose them on their own.
-- Any other `python -m MODULE [subcommand] ...` names a module that answers `--help` with exit 0.
+- Any other `python -m MODULE [subcommand] ...` of this project names a module that answers `--help` with exit
+  0 (`MODULE subcommand --help` where the command has one); a third-party module (pytest, venv) must exist.
 
 Commands are read from fenced code blocks (continued lines joined, comments dropped, simple `for` loops
 expanded) and from inline code spans.
 """
 from __future__ import annotations
 
+import contextlib
+import importlib.util
+import io
 import itertools
 import json
 import re
@@ -25,6 +29,8 @@ TRAIN = "unizero_mt.train"
 COMPOSED_BENCHES = ("collect", "train")  # benches whose overrides after `--` are a whole config of their own
 LAUNCHERS = ("python", "python3", "torchrun")
 RUN_DIRS = ("hydra.run.dir=", "hydra.sweep.dir=")
+SAME_CONFIG = (*RUN_DIRS, "train.seed=")  # commands that differ only in these compose alike: composed once
+PACKAGES = ("unizero_mt", "analysis", "launch")  # this project's; their modules must answer --help
 
 
 def doc_files() -> list[Path]:
@@ -81,7 +87,8 @@ def module_call(command: str) -> tuple[str, list[str]] | None:
 
 
 def train_jobs(args: list[str]) -> list[list[str]]:
-    """The override lists a training command runs: one, or each job of a `-m` sweep."""
+    """The override lists a training command runs: one, or for a `-m` sweep enough of its jobs that every swept
+    value is composed once."""
     from unizero_mt.hydra_app import _is_hydra_key, _sweep_jobs
 
     multirun = any(a in ("-m", "--multirun") for a in args)
@@ -96,7 +103,12 @@ def train_jobs(args: list[str]) -> list[list[str]]:
     if not multirun:
         return [overrides]
     hydra_keys = [o for o in overrides if _is_hydra_key(o)]
-    return [job + hydra_keys for job in _sweep_jobs(overrides)]
+    jobs, seen = [], set()
+    for job in _sweep_jobs(overrides):  # enough jobs that every swept value is composed once
+        if set(job) - seen:
+            jobs.append(job + hydra_keys)
+            seen |= set(job)
+    return jobs
 
 
 def compose_cases() -> list[tuple[str, str, list[str]]]:
@@ -154,19 +166,24 @@ def test_every_documented_training_command_composes():
     failures, seen = [], set()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         for where, command, args in compose_cases():
+            printed = io.StringIO()
             try:
-                for overrides in train_jobs(args):
-                    if tuple(overrides) in seen:
+                with contextlib.redirect_stderr(printed):
+                    jobs = train_jobs(args)
+                for overrides in jobs:
+                    key = tuple(o for o in overrides if not o.startswith(SAME_CONFIG))
+                    if key in seen:
                         continue
-                    seen.add(tuple(overrides))
+                    seen.add(key)
                     job = [o for o in overrides if not _is_hydra_key(o)]
-                    check_removed_keys(job)
-                    to_typed(compose(config_name="config", overrides=job), job)
-                    # Hydra's own keys: a launcher and its options must exist (any run or sweep dir is fine)
-                    if any(_is_hydra_key(o) and not o.startswith(RUN_DIRS) for o in overrides):
-                        compose(config_name="config", overrides=overrides, return_hydra_config=True)
-            except (Exception, SystemExit) as err:  # SystemExit: a config error, already printed on stderr
-                failures.append(f"{where}: {command}\n    {type(err).__name__}: {err}")
+                    with contextlib.redirect_stderr(printed):  # a config error: one line, then exit 2
+                        check_removed_keys(job)
+                        to_typed(compose(config_name="config", overrides=job), job)
+                        # Hydra's own keys: a launcher and its options must exist (any run or sweep dir is fine)
+                        if any(_is_hydra_key(o) and not o.startswith(RUN_DIRS) for o in overrides):
+                            compose(config_name="config", overrides=overrides, return_hydra_config=True)
+            except (Exception, SystemExit) as err:
+                failures.append(f"{where}: {command}\n    {type(err).__name__}: {err} {printed.getvalue().strip()}")
     assert not failures, "documented training commands that do not compose:\n" + "\n".join(failures)
 
 
@@ -189,8 +206,12 @@ print(json.dumps(codes))
 
 
 def test_every_other_documented_module_answers_help():
-    """One interpreter for all of them (torch is imported once): each must exit 0 and print its usage."""
+    """One interpreter for all of the project's modules (torch is imported once): each must exit 0 and print its
+    usage. Other modules (pytest, venv) need only exist."""
     cases = help_cases()
+    others = [argv for argv in cases if argv[0].split(".")[0] not in PACKAGES]
+    assert [argv[0] for argv in others if importlib.util.find_spec(argv[0]) is None] == []
+    cases = {argv: used for argv, used in cases.items() if argv not in others}
     done = subprocess.run([sys.executable, "-c", HELP_PROBE, json.dumps([list(argv) for argv in cases])],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]

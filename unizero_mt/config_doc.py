@@ -191,7 +191,7 @@ def _enum_type(annotation: Any) -> type[Enum] | None:
 def _allowed(key: str, annotation: str, enum: type[Enum] | None, docs: dict[str, dict[str, str]]) -> str:
     if enum is not None:
         members = docs.get(enum.__name__, {})
-        return "<br>".join(f"`{m.value}`" + (f": {members[m.name]}" if members.get(m.name) else "") for m in enum)
+        return "<br>".join(f"`{m.value}`" + (f": {_cell(members[m.name])}" if members.get(m.name) else "") for m in enum)
     if annotation == "bool":
         return "`true` \\| `false`"
     if key in getattr(config_module, "_POSITIVE_INTS", ()):
