@@ -80,8 +80,9 @@ PAPER = {  # key: (the paper's name for it, its value)
 
 INTRO = """\
 What you do here: look up a key, its default and what it may be set to, then set it on the command line.
-Every key has the paper's value as its default where the paper gives one (the "paper" column; where the two
-differ, the default's description says why). Print what a run would use, without running it:
+Every key has the paper's value as its default where the paper gives one (the "paper" column: its hyperparameter
+table, appendix B.4, and its multitask section 4.3); where they differ, the description or the allowed values say
+why. Print what a run would use, without running it:
 
 ```bash
 python -m unizero_mt.train tasks=atari2 model.nlayer=4 train.lr=3e-4 --cfg job
