@@ -174,3 +174,17 @@ def test_checkpoint_restores_the_weights_and_one_more_update_is_the_same(phase, 
         assert not state.learner.update(batch).skipped
     assert weights_digest(restored.model) == weights_digest(s.model)
     assert weights_digest(restored.learner.target) == weights_digest(s.learner.target)
+
+
+def test_a_resumed_trainer_starts_from_the_checkpoints_weights(phase):
+    trainer, cfg = phase["trainer"], phase["cfg"]
+    path = trainer.save_checkpoint()
+    resumed = start_trainer(cfg, trainer.folder.root)
+    assert resumed.start.resume_from == path
+    resumed.setup()
+    try:
+        assert weights_digest(resumed.model) == weights_digest(trainer.state.model)
+        assert weights_digest(resumed.state.learner.target) == weights_digest(trainer.state.learner.target)
+        assert resumed.state.learner.updates == trainer.state.learner.updates
+    finally:
+        resumed.actor.close()

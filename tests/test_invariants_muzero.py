@@ -92,7 +92,8 @@ def test_ssl_term_compares_each_step_with_the_encoding_of_its_own_next_observati
         real_next = torch.cat([before.encode(torch.from_numpy(w.frames[:, k + 1:k + 2]), ids) for k in range(h)], 1)
     torch.testing.assert_close(targets[0][0], real_next, atol=1e-5, rtol=1e-4)
     steps = ssl_loss(predicted[0][2], targets[0][2])  # [B, H]
-    np.testing.assert_allclose(result.terms["latent"], per_task_mean(steps, w.task_ids), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(result.terms["latent"], per_task_mean(steps, w.task_ids), rtol=1e-5, atol=1e-6,
+                               err_msg="the SSL term is not -cos(prediction, projection of o_{k+1})")
     assert (steps > -0.999).all(), "the SSL term of unrelated projections sits at -1"
 
 

@@ -65,7 +65,8 @@ def test_every_term_is_computed_against_its_own_steps_target(uz: Built):
     with torch.no_grad():
         z = torch.cat([target.encode(torch.from_numpy(w.frames[:, k + 1:k + 2]), ids) for k in range(h)], 1)
     steps = latent_loss(cap.out.next_latents.detach(), z, LatentLossSpec.from_config(cfg))
-    np.testing.assert_allclose(result.terms["latent"], per_task_mean(steps, w.task_ids), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(result.terms["latent"], per_task_mean(steps, w.task_ids), rtol=1e-4, atol=1e-6,
+                               err_msg="the latent term is not z_hat_{k+1} against the target latent of row k + 1")
 
 
 def changed_terms(base: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> set[str]:
@@ -136,7 +137,8 @@ def test_continuous_policy_term_weighs_each_steps_own_root_samples():
     result, cap = capture_update(b.learner, w)
     steps = sampled_policy_loss(cap.out.policy, torch.from_numpy(w.root_actions[:, :h]),
                                 torch.from_numpy(w.policy[:, :h]))
-    np.testing.assert_allclose(result.terms["policy"], per_task_mean(steps, w.task_ids), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(result.terms["policy"], per_task_mean(steps, w.task_ids), rtol=1e-5, atol=1e-6,
+                               err_msg="the policy term does not weigh each step's own root samples")
     shifted = sampled_policy_loss(cap.out.policy, torch.from_numpy(w.root_actions[:, 1:h + 1]),
                                   torch.from_numpy(w.policy[:, :h]))
     assert not np.allclose(per_task_mean(shifted, w.task_ids), result.terms["policy"], rtol=1e-3)
