@@ -16,10 +16,12 @@ A problem with a file raises ``RunFolderError``, one line naming the file (the C
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
+import shutil
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -46,6 +48,24 @@ TRAIN_COLUMNS = ["update", "env_steps", "task", "loss_total", "loss_latent", "lo
 
 class RunFolderError(ValueError):
     """A run folder (or a file in it) that cannot be used as asked; the message names it."""
+
+
+def free_space(path: Path) -> str:
+    """The free space on ``path``'s file system (its nearest existing parent's), e.g. '12.3 MiB'."""
+    probe = Path(path)
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        free = shutil.disk_usage(probe).free
+    except OSError:
+        return "unknown"
+    return f"{free / 2**30:.2f} GiB" if free >= 2**30 else f"{free / 2**20:.1f} MiB"
+
+
+def write_failed(path: Path, err: OSError) -> RunFolderError:
+    """The one-line error of a failed write of ``path`` (a full disk, a quota, a lost mount): what the OS said
+    and the free space left there."""
+    return RunFolderError(f"{path}: could not be written ({err.strerror or err}); {free_space(path)} free there")
 
 
 def now() -> str:
@@ -138,10 +158,17 @@ class CsvLog:
             raise RunFolderError(f"{path}: header {header} is not {columns}")
 
     def append(self, rows: list[dict[str, Any]]) -> None:
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.columns, extrasaction="ignore").writerows(rows)
-            f.flush()
-            os.fsync(f.fileno())
+        """Append ``rows``; a failed write is cut back off (no half row stays) and raised as ``write_failed``."""
+        size = self.path.stat().st_size
+        try:
+            with self.path.open("a", newline="") as f:
+                csv.DictWriter(f, self.columns, extrasaction="ignore").writerows(rows)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as err:
+            with contextlib.suppress(OSError):
+                os.truncate(self.path, size)
+            raise write_failed(self.path, err) from None
 
     def truncate_after(self, env_steps: int) -> None:
         """Drop rows logged after the point a run continues from (rewritten atomically)."""

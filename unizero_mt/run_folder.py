@@ -36,6 +36,7 @@ from unizero_mt.run_files import (
     now,
     read_config,
     read_json,
+    write_failed,
 )
 from unizero_mt.run_lock import RunLock, lock_holder
 
@@ -192,7 +193,7 @@ class RunFolder:
         """Where a start with ``config`` continues from; RunFolderError for a start that would replace
         this folder's run or resume it under a config its checkpoint was not trained with."""
         if not self.holds_run():
-            return Start(None, False, [], [])
+            return Start(None, False, self.start_over_warning(), [])
         if not resume:
             if overwrite:
                 return Start(None, True, [], [])
@@ -205,6 +206,16 @@ class RunFolder:
             raise RunFolderError(f"{self.config_file}: resuming would change {'; '.join(refused)}; the checkpoint was "
                                  "trained with the saved values (keep them, or pick another hydra.run.dir)")
         return Start(step, False, [warning] if warning else [], allowed)
+
+    def start_over_warning(self) -> list[str]:
+        """A start in a folder that a run began (run.json, or a save cut off before it was published) but that holds
+        no complete checkpoint: one line saying that training starts over; [] in a new folder."""
+        partial = sorted(p.name for p in self.checkpoints.glob(".tmp-*")) if self.checkpoints.is_dir() else []
+        if not partial and not self.run_file.exists():
+            return []
+        found = f"only a save cut off before it was complete ({', '.join(partial)})" if partial else "no checkpoint"
+        return [f"{self.checkpoints}: {found}, no complete checkpoint to resume from: the run starts over from "
+                "0 env steps (its metrics rows are dropped)"]
 
     def save_dir(self, name: str, create: bool) -> Path:
         """The directory a save is written into before ``publish``; ``create`` empties or makes it."""
@@ -266,5 +277,9 @@ class RunRecord:
                      "started": previous.get("started", now()), "updated": now()}
 
     def update(self, **fields: Any) -> None:
+        """Record ``fields``; a failed write is ``write_failed`` (the previous run.json stays whole)."""
         self.info.update(fields, updated=now())
-        write_json_atomic(self.path, self.info)
+        try:
+            write_json_atomic(self.path, self.info)
+        except OSError as err:
+            raise write_failed(self.path, err) from None

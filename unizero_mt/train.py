@@ -15,9 +15,10 @@ Rerunning in the same run folder resumes.
 """
 from __future__ import annotations
 
+import shlex
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict
 from pathlib import Path
 from typing import Callable, Iterator
@@ -32,6 +33,7 @@ from unizero_mt.atomic_io import write_text_atomic
 from unizero_mt.checkpoint import Checkpoint, read_checkpoint
 from unizero_mt.collect import Actor, collect_step
 from unizero_mt.config import RESUMABLE_KEYS, Config, ConfigError, ModelKind
+from unizero_mt.console_log import LOG_FILE, ConsoleCopy
 from unizero_mt.data.prefetch import Prefetcher
 from unizero_mt.data.replay import sample_balanced
 from unizero_mt.distributed import (
@@ -51,7 +53,15 @@ from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
 from unizero_mt.precision import configure_cuda, precision_choice
 from unizero_mt.resume_exactness import resume_differences
-from unizero_mt.run_files import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, RunFolderError, read_config, read_rows
+from unizero_mt.run_files import (
+    EVAL_COLUMNS,
+    TRAIN_COLUMNS,
+    CsvLog,
+    RunFolderError,
+    read_config,
+    read_rows,
+    write_failed,
+)
 from unizero_mt.run_folder import RunFolder, RunRecord, Start
 from unizero_mt.run_lock import RunLock, describe_holder
 from unizero_mt.run_setup import (
@@ -148,7 +158,10 @@ class Trainer:
                       "cancelled" if isinstance(err, KeyboardInterrupt) else
                       "stopped" if isinstance(err, SystemExit) else "failed")
             if self.record is not None:
-                self.record.update(status=status, error=f"{type(err).__name__}: {' '.join(str(err).split())}"[:500])
+                try:
+                    self.record.update(status=status, error=f"{type(err).__name__}: {' '.join(str(err).split())}"[:500])
+                except RunFolderError as unrecorded:  # the disk that failed the run may not take run.json either
+                    _warn(f"{unrecorded}: run.json does not say {status!r}")
             raise
 
     def _begin(self) -> None:
@@ -383,12 +396,28 @@ def _lock(folder: RunFolder, ctx: Dist, device: torch.device) -> RunLock | None:
     return lock
 
 
-def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None = None) -> dict:
+def _end_line(trainer: Trainer, resume_with: str) -> None:
+    """How the run ended, where it is and the command that continues it (stdout when done, else stderr)."""
+    info, folder = trainer.record.info if trainer.record else {}, trainer.folder
+    status = str(info.get("status", "failed"))
+    if status == "done":
+        print(f"[run] done: {folder.root.resolve()}; to train it further: {resume_with} with a larger "
+              "train.env_steps", flush=True)
+        return
+    latest = folder.latest_file.read_text().strip() if folder.latest_file.is_file() else "none"
+    why = " (Ctrl-C writes none)" if status == "cancelled" else ""
+    print(f"[run] {status}: {folder.root.resolve()}; last checkpoint {latest}{why}; resume it with: {resume_with}",
+          file=sys.stderr, flush=True)
+
+
+def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None = None,
+          command: str | None = None) -> dict:
     """Run (or resume) training in ``run_dir``; returns the final eval summary.
 
     ``attach`` gets the ``Trainer`` once it holds the training state (a launcher's preemption handler
     calls its ``save_checkpoint``). Under torchrun each rank trains on its own block of tasks (see
-    ``unizero_mt.distributed``); rank 0 writes the run folder.
+    ``unizero_mt.distributed``); rank 0 writes the run folder, and copies the console into its train.log.
+    ``command``: the command line that resumes the run, named at its start and end.
     """
     tc = cfg.train
     torch.set_num_threads(tc.cpu_threads or default_cpu_threads())
@@ -397,14 +426,31 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
     device = rank_device(device, ctx)
     folder = RunFolder(run_dir)
     lock = _lock(folder, ctx, device)
+    resume_with = command or f"the same command with hydra.run.dir={folder.root.resolve()}"
+    trainer: Trainer | None = None
     try:
-        start = folder.plan_start(_config_dict(cfg), tc.resume, tc.overwrite, RESUMABLE_KEYS)
-        trainer = Trainer(cfg, folder, ctx, device, start)
-        with trainer.recording():
-            trainer.setup()
-            if attach is not None:
-                attach(trainer)
-            return trainer.run()
+        with ConsoleCopy() if ctx.is_main else nullcontext() as console:
+            try:
+                start = folder.plan_start(_config_dict(cfg), tc.resume, tc.overwrite, RESUMABLE_KEYS)
+                if ctx.is_main:
+                    begins = f"resumes from {start.resume_from.name}" if start.resume_from else "starts"
+                    print(f"[run] {folder.root.resolve()}: {begins}; resume it with: {resume_with}", flush=True)
+                trainer = Trainer(cfg, folder, ctx, device, start)
+                with trainer.recording():
+                    if console is not None:
+                        console.to_file(folder.root / LOG_FILE)
+                    trainer.setup()
+                    if attach is not None:
+                        attach(trainer)
+                    return trainer.run()
+            except KeyboardInterrupt:
+                if (trainer is None or trainer.record is None) and ctx.is_main:
+                    print(f"[run] cancelled before it started: {folder.root.resolve()} is as it was", file=sys.stderr,
+                          flush=True)
+                raise
+            finally:
+                if trainer is not None and trainer.record is not None and ctx.is_main:
+                    _end_line(trainer, resume_with)
     finally:
         if lock is not None:
             lock.release()
@@ -412,9 +458,17 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
 
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    typed = to_typed(cfg, HydraConfig.get().overrides.task)
+    overrides = list(HydraConfig.get().overrides.task)
+    typed = to_typed(cfg, overrides)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    command = shlex.join(["python", "-m", "unizero_mt.train", *overrides, f"hydra.run.dir={run_dir.resolve()}"])
     try:
-        train(typed, Path(HydraConfig.get().runtime.output_dir))
+        train(typed, run_dir, command=command)
+    except KeyboardInterrupt:
+        sys.exit(130)  # the run's last line said where it is and how to resume it
+    except OSError as err:  # a write outside the checkpoint and the metrics (those name their file)
+        print(f"error: {write_failed(Path(err.filename), err) if err.filename else err}", file=sys.stderr)
+        sys.exit(1)
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)

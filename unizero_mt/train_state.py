@@ -7,6 +7,7 @@ hands back to the actors it builds (``actor_states``).
 """
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,19 @@ from unizero_mt.distributed import Dist, barrier
 from unizero_mt.learn.learner import Learner
 from unizero_mt.metrics import Progress
 from unizero_mt.model.unizero.world_model import WorldModel
+from unizero_mt.run_files import write_failed
 from unizero_mt.run_folder import RunFolder
+
+
+def save_torch(obj: Any, path: Path) -> None:
+    """``torch.save`` into ``path``; a failed write raises its OSError (torch wraps it in a RuntimeError)."""
+    with path.open("wb") as f:
+        try:
+            torch.save(obj, f)
+        except RuntimeError as err:
+            if isinstance(err.__context__, OSError):
+                raise err.__context__ from None
+            raise
 
 
 @dataclass
@@ -91,18 +104,25 @@ class TrainState:
         files = [("state.pt", self.state_dict)] if self.ctx.is_main else []
         files.append((f"rank_{self.ctx.rank}.pt", self.rank_state_dict))
         progress = Progress("checkpoint", len(files) + len(self.replays), f"files of {name}", progress_s, log)
-        written = 0
-        for file, make in files:
-            torch.save(make(), tmp / file)
-            written += 1
-            progress.step(written)
-        for replay in self.replays:
-            np.savez(tmp / f"replay_{replay.task_id}.npz", **replay.state_dict())
-            written += 1
-            progress.step(written)
-        barrier(self.ctx)
-        if self.ctx.is_main:
-            final = folder.publish(tmp, self.env_steps, self.ctx.world, keep)
-            progress.finish(f"{final.name}: {sum(f.stat().st_size for f in final.iterdir()) / 2**20:.1f} MiB")
+        path = tmp
+        try:
+            for written, (file, make) in enumerate(files, 1):
+                path = tmp / file
+                save_torch(make(), path)
+                progress.step(written)
+            for written, replay in enumerate(self.replays, len(files) + 1):
+                path = tmp / f"replay_{replay.task_id}.npz"
+                np.savez(path, **replay.state_dict())
+                progress.step(written)
+            barrier(self.ctx)
+            if self.ctx.is_main:
+                path = folder.checkpoints
+                final = folder.publish(tmp, self.env_steps, self.ctx.world, keep)
+                progress.finish(f"{final.name}: {sum(f.stat().st_size for f in final.iterdir()) / 2**20:.1f} MiB")
+        except BaseException as err:  # a full disk, Ctrl-C: the partial save goes, `latest` names the previous one
+            shutil.rmtree(tmp, ignore_errors=True)
+            if isinstance(err, OSError):
+                raise write_failed(Path(err.filename) if err.filename else path, err) from None
+            raise
         barrier(self.ctx)
         return folder.checkpoints / folder.latest_file.read_text().strip()
