@@ -155,17 +155,26 @@ def parse_grid(items: list[str], overrides: list[str]) -> dict[str, list[str]]:
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
 
+    from unizero_mt.config import ConfigError
+    from unizero_mt.hydra_app import check_override_keys
+
     parser = OverridesParser.create()
     grid: dict[str, list[str]] = {}
     for item in items:
+        if "=" not in item:
+            raise LaunchError(f"--grid {item!r}: no values; expected KEY=V1,V2,... (e.g. train.lr=1e-4,3e-4)")
         try:
             parsed = parser.parse_override(item)
         except HydraException as err:
-            raise LaunchError(f"--grid {item!r}: {str(err).splitlines()[0]}") from None
+            raise LaunchError(f"--grid {item!r}: not KEY=V1,V2,... ({str(err).splitlines()[0]})") from None
         key = parsed.get_key_element()
         values = (list(parsed.sweep_string_iterator()) if parsed.is_sweep_override()
                   else [parsed.get_value_element_as_str()])
         _check_key(parsed.key_or_group, f"--grid {item!r}")
+        try:
+            check_override_keys([item])
+        except ConfigError as err:
+            raise LaunchError(f"--grid {item!r}: {err}") from None
         if parsed.key_or_group == "train.resume":
             raise LaunchError(f"--grid {item!r}: requeued jobs must resume")
         if key in grid or parsed.key_or_group in {override_key(o) for o in overrides}:
@@ -289,12 +298,16 @@ def fit_partition(args: argparse.Namespace, cpus: int | None) -> tuple[int, int]
 def validate_config(overrides: list[str], option_hint: str) -> None:
     """Compose the job's config now, so a typo fails here and not after hours in the queue."""
     from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
 
-    from unizero_mt.hydra_app import compose
+    from unizero_mt.config import ConfigError
+    from unizero_mt.hydra_app import compose, user_error_line
 
     try:
         compose(overrides)
-    except HydraException as err:
+    except (HydraException, OmegaConfBaseException) as err:  # the key and the reason, e.g. a value of the wrong type
+        raise LaunchError(f"config error ({option_hint}): {user_error_line(err)}") from None
+    except ConfigError as err:
         raise LaunchError(f"config error ({option_hint}): {err}") from None
 
 

@@ -1,9 +1,12 @@
 """Hydra plumbing shared by the entry points: schema registration and user-error reporting."""
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import os
 import sys
 import time
+import typing
 from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
@@ -72,12 +75,51 @@ def check_removed_keys(overrides: Sequence[str]) -> None:
         sys.exit(2)
 
 
+def schema_keys(node: type = Config, prefix: str = "") -> set[str]:
+    """Every dotted key of the config schema (``Config``'s dataclass fields), e.g. ``train.lr``."""
+    keys: set[str] = set()
+    for f in dataclasses.fields(node):
+        kind = node.__dataclass_fields__[f.name].type
+        sub = typing.get_type_hints(node)[f.name] if isinstance(kind, str) else kind
+        if dataclasses.is_dataclass(sub):
+            keys |= schema_keys(sub, f"{prefix}{f.name}.")  # type: ignore[arg-type]
+        else:
+            keys.add(f"{prefix}{f.name}")
+    return keys
+
+
+def config_groups() -> set[str]:
+    """The config groups an override may choose from (``tasks=atari8``, ``+experiment=smoke``): conf/'s folders."""
+    return {p.name for p in Path(CONFIG_DIR).iterdir() if p.is_dir() and p.name != "hydra"}
+
+
+def unknown_key(key: str) -> ConfigError:
+    """The error for an override of a key the schema lacks, naming the nearest key it has."""
+    known = sorted(schema_keys())
+    near = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    hint = f"did you mean {near[0]}?" if near else "`python -m unizero_mt.train --cfg job` lists every key"
+    return ConfigError(key, f"not a config key; {hint}")
+
+
+def check_override_keys(overrides: Sequence[str]) -> None:
+    """Refuse an override of a key the schema lacks, with ``+`` or without: Hydra appends a ``+`` key to the
+    config, and the typed config then drops it without a word, so a typo would train with the default."""
+    known, groups = schema_keys(), config_groups()
+    for override in overrides:
+        key = override.lstrip("+~").split("=", 1)[0]
+        if _is_hydra_key(override) or key in known or key.split("@")[0].split("/")[0] in groups:
+            continue
+        raise unknown_key(key)
+
+
 def compose(overrides: list[str]) -> Config:
-    """The typed config that `python -m unizero_mt.train <overrides>` would run (for launchers and notebooks)."""
+    """The typed config that `python -m unizero_mt.train <overrides>` would run (for launchers and notebooks);
+    ConfigError for an override of an unknown key."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
     check_removed_keys(overrides)
+    check_override_keys(overrides)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         return to_typed(hydra_compose(config_name="config", overrides=list(overrides)), overrides)
 
@@ -137,6 +179,8 @@ def preflight(argv: list[str]) -> None:
             compose([o for o in job if not _is_hydra_key(o)])
     except (HydraException, OmegaConfBaseException) as err:
         _fail(user_error_line(err))
+    except ConfigError as err:
+        _fail(str(err))
     key = "hydra.sweep.dir" if flags else "hydra.run.dir"
     for override in overrides:
         name, _, value = override.partition("=")

@@ -48,6 +48,7 @@ from unizero_mt.distributed import (
     split_tasks,
 )
 from unizero_mt.evaluate import evaluate
+from unizero_mt.extras import as_missing_extra, require_for_games
 from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
@@ -420,6 +421,7 @@ def train(cfg: Config, run_dir: Path, attach: Callable[[Trainer], None] | None =
     ``command``: the command line that resumes the run, named at its start and end.
     """
     tc = cfg.train
+    require_for_games(list(cfg.tasks.games))  # a missing extra is one line before anything starts
     torch.set_num_threads(tc.cpu_threads or default_cpu_threads())
     device = resolve_device(tc.device)
     ctx = init_from_env(device, tc.dist_timeout_s)
@@ -466,6 +468,12 @@ def main(cfg: DictConfig) -> None:
         train(typed, run_dir, command=command)
     except KeyboardInterrupt:
         sys.exit(130)  # the run's last line said where it is and how to resume it
+    except ModuleNotFoundError as err:
+        missing = as_missing_extra(err)
+        if missing is None:
+            raise
+        print(f"error: {missing}", file=sys.stderr)
+        sys.exit(2)
     except OSError as err:  # a write outside the checkpoint and the metrics (those name their file)
         print(f"error: {write_failed(Path(err.filename), err) if err.filename else err}", file=sys.stderr)
         sys.exit(1)

@@ -7,6 +7,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+from unizero_mt.extras import exit_on_missing_extra
+
 BENCHES = ("envs", "dmc", "model", "search", "collect", "train", "gpu", "visual_match")
 USAGE = f"usage: python -m unizero_mt.bench {{{','.join(BENCHES)}}} [options]"
 
@@ -35,7 +37,8 @@ def main() -> None:
         sys.exit(2)
     name = sys.argv.pop(1)
     sys.argv[0] = f"unizero_mt.bench {name}"
-    importlib.import_module(f"unizero_mt.bench.{name}").main()
+    with exit_on_missing_extra():  # a bench of MinAtar or DMControl without its extra: one line, exit 2
+        importlib.import_module(f"unizero_mt.bench.{name}").main()
 
 
 if __name__ == "__main__":
