@@ -239,7 +239,7 @@ def test_bootstrap_values_see_the_window_start_only_when_asked(from_start):
     from unizero_mt.learn.learner import Learner, to_device
     from unizero_mt.run_setup import build_model, legal_actions
 
-    cfg = compose(["+experiment=visual_match", "env.memory_length=2", "model.dropout=0",
+    cfg = compose(["+experiment=visual_match", "env.memory_length=2", "model.dropout=0", "train.precision=fp32",
                    f"train.bootstrap_from_window_start={from_start}"])
     legal = legal_actions(cfg, torch.device("cpu"))
     torch.manual_seed(0)
