@@ -2,7 +2,7 @@
 
 Run it from the repository root::
 
-    nice -n 15 python tests/mutants.py              # every mutant (about 3 minutes on 2 cores)
+    nice -n 15 python tests/mutants.py              # every mutant (about 4 minutes on 2 cores)
     python tests/mutants.py --list                  # the catalogue
     python tests/mutants.py --only actor_on_frozen_copy packed_weights_stale_after_fused_step
 
@@ -29,6 +29,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 ROOT = Path(__file__).resolve().parent.parent
 SKIP = {".git", ".venv", "runs", "outputs", "multirun", "__pycache__", ".pytest_cache", ".mypy_cache",
@@ -130,6 +131,10 @@ CATALOGUE: tuple[Mutant, ...] = (
 )
 
 
+class CatalogueError(RuntimeError):
+    """The catalogue cannot judge its mutants: the unchanged copy fails, or imports another package."""
+
+
 @dataclass
 class Outcome:
     mutant: Mutant
@@ -183,10 +188,11 @@ def check_copy(scratch: Path) -> None:
     where = subprocess.run([sys.executable, "-c", "import unizero_mt; print(unizero_mt.__file__)"], cwd=scratch,
                            env=env, capture_output=True, text=True).stdout.strip()
     if not where.startswith(str(scratch)):
-        raise SystemExit(f"the scratch copy's tests import unizero_mt from {where}, not from {scratch}")
+        raise CatalogueError(f"the scratch copy's tests import unizero_mt from {where}, not from {scratch}")
 
 
-def run(mutants: list[Mutant], log=print) -> list[Outcome]:
+def run(mutants: list[Mutant], log: Callable[[str], None] = print) -> list[Outcome]:
+    """Each mutant against its tests in one scratch copy; CatalogueError when the unchanged copy fails them."""
     outcomes: list[Outcome] = []
     with tempfile.TemporaryDirectory(prefix="mutants-") as tmp:
         scratch = Path(tmp) / "repo"
@@ -197,8 +203,8 @@ def run(mutants: list[Mutant], log=print) -> list[Outcome]:
         rc, output = run_tests(scratch, tests)
         if rc != 0:
             log(output[-4000:])
-            log(f"the unchanged copy fails its tests ({first_failure(output)}): no mutant can be judged")
-            raise SystemExit(2)
+            raise CatalogueError(f"the unchanged copy fails its tests ({first_failure(output)}): no mutant can be "
+                                 "judged")
         log(f"unchanged copy: {len(tests)} test selections pass ({time.monotonic() - started:.0f} s)")
         for m in mutants:
             started = time.monotonic()
@@ -241,7 +247,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no such mutant: {', '.join(unknown)}")
     chosen = [by_name[n] for n in args.only] if args.only else list(CATALOGUE)
     started = time.monotonic()
-    outcomes = run(chosen)
+    try:
+        outcomes = run(chosen)
+    except CatalogueError as err:
+        print(err)
+        return 2
     survived = [o.mutant.name for o in outcomes if o.status == "survived"]
     broken = [o.mutant.name for o in outcomes if o.status in ("anchor missing", "error")]
     killed = sum(o.status == "killed" for o in outcomes)
