@@ -125,7 +125,8 @@ def test_loss_targets_are_aligned_with_their_steps():
         value_target = support.two_hot(torch.from_numpy(w.rewards[:, k]))
         expect = 0.25 * (torch.softmax(out.value_logits[:, k].detach(), -1) - value_target) / per_task_steps / 2
         torch.testing.assert_close(out.value_logits.grad[:, k], expect)
-    assert rows.numel() == 4 and np.isfinite(result.terms["latent"]).all() and (result.terms["latent"] <= 0).all()
+    assert rows.numel() == 4 and (np.abs(result.terms["latent"]) <= 1).all()  # -cos
+    assert (np.abs(result.terms["latent_shuffled"]) <= 1).all()
 
 
 def test_hard_target_copies_every_interval_updates():

@@ -39,6 +39,16 @@ class LrSchedule(str, Enum):
     steps = "steps"  # train.lr, then x0.1 at each of train.lr_boundaries (fractions of the run's updates)
 
 
+class LrBoundaryUnit(str, Enum):
+    run_fraction = "run_fraction"  # train.lr_boundaries are fractions of the run's updates: every budget sees each rate
+    updates = "updates"  # they are update counts, as LightZero's schedule (a short run may never reach one)
+
+
+class TaskLossReduction(str, Enum):
+    mean = "mean"  # the task losses averaged (the paper's multitask UniZero)
+    sum = "sum"  # summed (LightZero's multitask MuZero): under SGD each task's head steps as in a single-task run
+
+
 class Augmentation(str, Enum):
     none = "none"
     shift = "shift"  # random shift of frames by up to 4 pixels (EfficientZero's; frames only)
@@ -111,6 +121,9 @@ class EnvConfig:
     num_envs: int = 8  # per task
     frame_skip: int = 4
     noop_max: int = 30  # up to this many no-op actions at an episode's start (Atari, MinAtar)
+    # Sticky actions (the previous action repeats with this probability) in training and evaluation: 0 is the
+    # Atari-100k protocol and the study's; MinAtar's own default and published curves use 0.1, ALE v5's 0.25.
+    sticky_action_prob: float = 0.0
     max_episode_frames: int = 108_000  # an episode's cap, in frames
     life_loss: LifeLoss = LifeLoss.episode  # training envs only (LightZero's episodic life); returns span all lives
     clip_rewards: bool = True  # training reward only; reported returns are unclipped
@@ -172,17 +185,31 @@ class SearchConfig:
 
 
 @dataclass
+class HealthConfig:
+    """The learning-health signals of every run (unizero_mt/health.py): metrics/health.csv and console warnings."""
+
+    enabled: bool = True  # false: only the signals read off the updates (latent_gap), no probe batch
+    strict: bool = True  # an acting search that differs from the learner's forward stops the run as failed
+    probe_windows: int = 8  # replay windows per task in each update phase's probe batch
+    interval: int = 500  # updates between the costlier signals (dormant units, per-task gradient conflict)
+
+
+@dataclass
 class TrainConfig:
     """Learner and loop (eq. 3, algorithm 1, table B.4)."""
 
     env_steps: int = 400_000  # per task
+    recipe: str = "paper"  # the model kind's named hyperparameters (conf/model_kind/<kind>.yaml: muzero's
+    # paper and small_budget); UniZero's defaults are its paper recipe
     horizon: int = 10  # H, training context length
     task_batch_size: int = 32
     td_steps: int = 5  # n of the n-step value targets, discounted by search.discount
     optimizer: Optimizer = Optimizer.adamw
     lr: float = 1e-4
     lr_schedule: LrSchedule = LrSchedule.constant
-    lr_boundaries: list[float] = field(default_factory=lambda: [0.5, 0.75])  # fractions of the run's updates
+    lr_boundaries: list[float] = field(default_factory=lambda: [0.5, 0.75])  # x0.1 at each; see lr_boundary_unit
+    lr_boundary_unit: LrBoundaryUnit = LrBoundaryUnit.run_fraction
+    task_loss_reduction: TaskLossReduction = TaskLossReduction.mean
     sgd_momentum: float = 0.9  # with train.optimizer=sgd
     weight_decay: float = 1e-4  # on weight matrices and conv kernels only (learn/optimizer.py)
     adam_beta1: float = 0.9  # AdamW betas as LightZero's UniZero (nanoGPT): (0.9, 0.95)
@@ -228,6 +255,7 @@ class TrainConfig:
     # At its end a run is also diverged if its last update was skipped, or more than this fraction of its updates.
     max_skipped_fraction: float = 0.5
     allow_oversubscribe: bool = False  # start even when replay + model need more RAM than is available
+    health: HealthConfig = field(default_factory=HealthConfig)
 
 
 @dataclass
@@ -262,7 +290,8 @@ class Config:
 RESUMABLE_KEYS = ("train.env_steps", "train.checkpoint_interval", "train.keep_checkpoints", "train.device",
                   "train.precision", "train.cpu_threads", "train.resume", "train.overwrite",
                   "train.max_skipped_updates", "train.max_skipped_fraction", "train.allow_oversubscribe",
-                  "train.tf32", "train.prefetch", "train.dist_timeout_s", "env.num_threads", "eval", "logging")
+                  "train.tf32", "train.prefetch", "train.dist_timeout_s", "train.health", "env.num_threads", "eval",
+                  "logging")
 
 
 # Keys that were removed, with what to set instead: overriding one is an error that says so.
@@ -290,12 +319,12 @@ _POSITIVE_INTS = {
     "train.env_steps", "train.horizon", "train.task_batch_size", "train.td_steps", "train.buffer_capacity",
     "train.collect_steps_per_iter", "train.checkpoint_interval", "train.reanalyze_batch_size",
     "train.keep_checkpoints", "train.max_skipped_updates",
-    "train.hard_update_interval",
+    "train.hard_update_interval", "train.health.probe_windows", "train.health.interval",
     "eval.interval", "eval.episodes", "eval.max_episode_steps",
 }
 _POSITIVE_FLOATS = {"train.lr", "train.grad_clip", "train.replay_ratio", "search.temperature", "search.c2",
                     "model.simnorm_temperature", "model.support_eps", "train.dist_timeout_s"}
-_UNIT_INTERVAL = {"search.discount", "train.target_momentum", "search.noise_weight",
+_UNIT_INTERVAL = {"env.sticky_action_prob", "search.discount", "train.target_momentum", "search.noise_weight",
                   "train.max_skipped_fraction", "train.sgd_momentum", "train.reanalyze_partition", "model.dropout"}
 
 
@@ -354,8 +383,13 @@ def validate(cfg: Any) -> None:
         raise ConfigError("model.nhead", f"rotary positions need an even head size; model.latent_dim / model.nhead "
                           f"= {m.latent_dim // m.nhead}")
     bounds = list(cfg.train.lr_boundaries)
-    if any(not 0 < b < 1 for b in bounds) or bounds != sorted(set(bounds)):
-        raise ConfigError("train.lr_boundaries", f"must be increasing fractions in (0, 1), got {bounds}")
+    if LrBoundaryUnit(cfg.train.lr_boundary_unit) is LrBoundaryUnit.updates:
+        if any(b <= 0 or b != int(b) for b in bounds) or bounds != sorted(set(bounds)):
+            raise ConfigError("train.lr_boundaries", f"with train.lr_boundary_unit=updates they must be increasing "
+                              f"positive update counts, got {bounds}")
+    elif any(not 0 < b < 1 for b in bounds) or bounds != sorted(set(bounds)):
+        raise ConfigError("train.lr_boundaries", f"must be increasing fractions in (0, 1) (or update counts with "
+                          f"train.lr_boundary_unit=updates), got {bounds}")
     if m.kind == ModelKind.muzero and cfg.search.infer_context != 0:
         raise ConfigError("search.infer_context", f"MuZero searches from the current observation alone (H_infer = 0),"
                           f" got {cfg.search.infer_context}")

@@ -208,6 +208,19 @@ def _cell(text: str) -> str:
     return " ".join(text.split()).replace("|", "\\|")
 
 
+def _leaves(prefix: str, obj: Any) -> list[tuple[str, Any, dataclasses.Field]]:
+    """(dotted key, owning dataclass instance, field) of every non-dataclass field under ``obj``, nested ones
+    (e.g. ``train.health``) flattened in place."""
+    out = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out += _leaves(f"{prefix}.{f.name}", value)
+        else:
+            out.append((f"{prefix}.{f.name}", obj, f))
+    return out
+
+
 def key_tables() -> str:
     """One table per part of ``Config``: key, default, paper, allowed values, description."""
     source = Path(config_module.__file__).read_text()
@@ -222,8 +235,7 @@ def key_tables() -> str:
         if dataclass_doc:
             out.append(" ".join(dataclass_doc.split()) + "\n")
         out.append("| key | default | paper | allowed | description |\n| --- | --- | --- | --- | --- |")
-        for f in dataclasses.fields(cls):
-            key = f"{part.name}.{f.name}"
+        for key, cls, f in _leaves(part.name, cls):
             value = getattr(cls, f.name)
             default = "required" if value is MISSING else _fmt(value)
             if (type(cls).__name__, f.name) in expressions:

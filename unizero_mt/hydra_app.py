@@ -39,17 +39,29 @@ def override_keys(overrides: Sequence[str]) -> set[str]:
     return {o.lstrip("+~").split("=", 1)[0] for o in overrides}
 
 
+PAPER_RECIPE = "paper"
+
+
+def kind_recipe_values(kind: str, recipe: str, single_task: bool) -> dict:
+    """The dotted keys and values of ``conf/model_kind/<kind>.yaml``'s recipe: the paper's, then the named one's
+    over them ({} for a kind without a file, which has the paper recipe alone)."""
+    path = Path(CONFIG_DIR) / "model_kind" / f"{kind}.yaml"
+    recipes = OmegaConf.to_container(OmegaConf.load(path).recipes) if path.is_file() else {PAPER_RECIPE: {}}
+    if recipe not in recipes:
+        raise ConfigError("train.recipe", f"model.kind={kind} has no recipe {recipe!r}; known: {', '.join(recipes)}")
+    values: dict = {}
+    for name in dict.fromkeys([PAPER_RECIPE, recipe]):
+        values.update(recipes[name].get("all", {}))
+        if single_task:
+            values.update(recipes[name].get("single_task", {}))
+    return values
+
+
 def apply_kind_preset(cfg: DictConfig, overrides: Sequence[str]) -> DictConfig:
-    """``conf/model_kind/<model.kind>.yaml``'s values, where there is one, over ``cfg``'s, except for the keys the
-    command line sets (those keep their values): the hyperparameters that come with a model kind."""
-    path = Path(CONFIG_DIR) / "model_kind" / f"{ModelKind(cfg.model.kind).value}.yaml"
-    if not path.is_file():
-        return cfg
-    preset = OmegaConf.load(path)
+    """The model kind's recipe (``kind_recipe_values`` of ``train.recipe``) over ``cfg``'s values, except for the
+    keys the command line sets (those keep their values): the hyperparameters that come with a model kind."""
     given = override_keys(overrides)
-    values = dict(preset.get("all", {}))
-    if len(cfg.tasks.games) == 1:
-        values.update(preset.get("single_task", {}))
+    values = kind_recipe_values(ModelKind(cfg.model.kind).value, str(cfg.train.recipe), len(cfg.tasks.games) == 1)
     for key, value in values.items():
         if not any(key == g or key.startswith(f"{g}.") for g in given):
             OmegaConf.update(cfg, key, value, merge=False)

@@ -6,6 +6,7 @@ Training, launch and analysis find a run's files through these names:
     run.json                  identity, status and progress (``run_folder.RunRecord`` is its one writer)
     metrics/eval.csv          EVAL_COLUMNS: one row per task per evaluation
     metrics/train.csv         TRAIN_COLUMNS: one row per task and one 'all' row per update phase
+    metrics/health.csv        HEALTH_COLUMNS: the learning-health signals, one row per signal and task (``health``)
     checkpoints/step_<n>/     one save; index.json lists its files and their sizes
     checkpoints/latest        the name of the newest save
     run.lock                  flock held by the training process, with its pid, host and start time (``run_lock``)
@@ -34,6 +35,7 @@ RUN_FILE = "run.json"
 CONFIG_FILE = "config.yaml"
 EVAL_FILE = "metrics/eval.csv"
 TRAIN_FILE = "metrics/train.csv"
+HEALTH_FILE = "metrics/health.csv"
 CHECKPOINTS_DIR = "checkpoints"
 LATEST_FILE = "latest"
 INDEX_FILE = "index.json"
@@ -42,6 +44,7 @@ OVERWRITTEN_DIR = "overwritten"
 
 EVAL_COLUMNS = ["env_steps", "task", "return_mean", "return_std", "episodes", "normalized_score", "updates",
                 "wall_time_s"]
+HEALTH_COLUMNS = ["update", "env_steps", "task", "signal", "value"]
 TRAIN_COLUMNS = ["update", "env_steps", "task", "loss_total", "loss_latent", "loss_reward", "loss_policy",
                  "loss_value", "policy_entropy", "grad_norm", "skipped_updates"]
 

@@ -25,6 +25,7 @@ from unizero_mt.run_files import (
     CHECKPOINTS_DIR,
     CONFIG_FILE,
     EVAL_FILE,
+    HEALTH_FILE,
     INDEX_FILE,
     LATEST_FILE,
     LOCK_FILE,
@@ -87,6 +88,7 @@ class RunFolder:
         self.config_file = self.root / CONFIG_FILE
         self.eval_file = self.root / EVAL_FILE
         self.train_file = self.root / TRAIN_FILE
+        self.health_file = self.root / HEALTH_FILE
         self.checkpoints = self.root / CHECKPOINTS_DIR
         self.latest_file = self.checkpoints / LATEST_FILE
 

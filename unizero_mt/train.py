@@ -49,6 +49,7 @@ from unizero_mt.distributed import (
 )
 from unizero_mt.evaluate import evaluate
 from unizero_mt.extras import as_missing_extra, require_for_games
+from unizero_mt.health import HealthCheckFailed, HealthChecks, HealthMonitor
 from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
@@ -175,7 +176,8 @@ class Trainer:
         resumed_at = int(self.ckpt.state["env_steps"]) if self.ckpt else 0
         self.eval_log = CsvLog(folder.eval_file, EVAL_COLUMNS)
         self.train_log = CsvLog(folder.train_file, TRAIN_COLUMNS)
-        for log in (self.eval_log, self.train_log):
+        self.health = HealthMonitor(folder.health_file)
+        for log in (self.eval_log, self.train_log, self.health):
             log.truncate_after(resumed_at)  # rows after the resume point are logged again
         self.record = RunRecord(folder, {
             "code_version": code_version(), "params": self.params, "nlayer": cfg.model.nlayer,
@@ -202,6 +204,7 @@ class Trainer:
                            self.folder.root.name) if ctx.is_main else None
         self.actor = Actor(self.model, cfg, self.legal, cfg.env.num_envs, training=True,
                            seed=collect_seed(self.seed, s.env_steps), tasks=self.own)
+        self.health_checks = HealthChecks(cfg, self.seed, s.games, self.own)
         self.eval_actor: Actor | None = None
         self.restore_actors()
         # from the last evaluation eval.csv holds: one a signal cut short is redone at the resume point
@@ -232,9 +235,9 @@ class Trainer:
                 saved.pop("eval")  # eval.episodes changed: the evaluation envs start afresh
         for role, state in saved.items():
             for game in s.actors[role].load_state_dict(state):
-                _warn(f"[resume] {game}: its {role} envs, rebuilt from their seed and replayed, do not show the saved "
-                      "observations (the env is not deterministic): they go on from other states than the saved "
-                      "run's")
+                _warn(f"[resume] {game}: its {role} envs, rebuilt from their seed and replayed, did not give the saved "
+                      "run's observations (the env is not deterministic given its seed and actions): they go on from "
+                      "other states, so the run is not bit for bit the uninterrupted run")
 
     def new_eval_actor(self) -> Actor:
         return Actor(self.model, self.cfg, self.legal, self.cfg.eval.episodes, training=False,
@@ -287,7 +290,7 @@ class Trainer:
         if not owed or not all_true(all(r.num_windows(window).sum() > 0 for r in s.replays), self.ctx):
             return
         progress = Progress("update", owed, "updates", self.cfg.logging.progress_interval_s, self.log)
-        results = []
+        results, updates_before = [], learner.updates
         gpu = self.device.type == "cuda"
         s.batches = Prefetcher(lambda: sample_balanced(s.replays, tc.task_batch_size, window, s.rng), owed, s.rng,
                                pin=gpu, background=gpu and tc.prefetch)
@@ -304,8 +307,12 @@ class Trainer:
         self.actor.context.clear()  # the weights changed: cached latents are stale
         rows = [row for part in gather_objects(train_rows(learner.updates, s.env_steps, s.games, results), self.ctx)
                 for row in part]
+        found = self.health_checks.after_phase(learner, self.actor.model, s.replays, results, updates_before)
+        signals = {key: v for part in gather_objects(found, self.ctx) for key, v in part.items()}
         if self.ctx.is_main:
             self.train_log.append(rows)
+            self.health.record(learner.updates, s.env_steps, signals)
+            self.wandb.log({f"health/{task}/{name}": v for (task, name), v in signals.items()}, step=s.env_steps)
             self.wandb.log({f"train/{k}": rows[-1][k] for k in ("loss_total", "loss_latent", "loss_value")
                             if rows[-1][k] != ""}, step=s.env_steps)
         if learner.skipped_in_a_row >= tc.max_skipped_updates:
@@ -486,6 +493,9 @@ def main(cfg: DictConfig) -> None:
     except TrainingDiverged as err:
         print(f"diverged: {err}", file=sys.stderr)
         sys.exit(3)
+    except HealthCheckFailed as err:
+        print(f"failed: {err}", file=sys.stderr)
+        sys.exit(4)
 
 
 if __name__ == "__main__":

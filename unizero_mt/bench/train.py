@@ -107,10 +107,32 @@ def measure_train(cfg: Config, device: torch.device, updates: int, warmup: int) 
     task0 = torch.zeros(1, dtype=torch.long, device=device)
     with torch.no_grad():
         numbers["encoder_mflop_per_frame"] = call_cost(lambda: model.encode(obs, task0)).flops / 1e6
+    numbers.update(health_cost(cfg, learner, replays, device, elapsed / updates))
     numbers["busy_seconds_per_update"] = busy / updates
     numbers["ms_per_window"] = 1e3 * elapsed / updates / batch
     numbers["busy_ms_per_window"] = 1e3 * busy / updates / batch
     return numbers
+
+
+def health_cost(cfg: Config, learner, replays: list[TaskReplay], device: torch.device,
+                update_s: float) -> dict[str, float]:
+    """The health signals' seconds: the probe after every update phase (``health_probe_s``), the costlier
+    signals every train.health.interval updates (``health_interval_s``), and both as a share of the updates
+    they go with (``health_share``: a phase has replay_ratio x collect_steps_per_iter x num_envs updates)."""
+    from unizero_mt.health import HealthChecks
+
+    tc = cfg.train
+    checks = HealthChecks(cfg, tc.seed, list(cfg.tasks.games), list(range(len(replays))))
+    interval, repeats = tc.health.interval, 3
+    results = [learner.update(sample_balanced(replays, tc.task_batch_size, tc.horizon + tc.td_steps,
+                                              np.random.default_rng(1)))]
+    probe = seconds_for(lambda: checks.after_phase(learner, learner.model, replays, results, learner.updates),
+                        repeats, device) / repeats
+    with_interval = seconds_for(lambda: checks.after_phase(learner, learner.model, replays, results,
+                                                            learner.updates - interval), repeats, device) / repeats
+    phase_updates = max(tc.replay_ratio * tc.collect_steps_per_iter * cfg.env.num_envs, 1.0)
+    share = (probe / phase_updates + max(with_interval - probe, 0.0) / interval) / update_s
+    return {"health_probe_s": probe, "health_interval_s": with_interval, "health_share": share}
 
 
 def main() -> None:

@@ -10,9 +10,10 @@ from typing import Callable
 import numpy as np
 import torch
 
-from unizero_mt.config import Config, TargetUpdate
+from unizero_mt.config import Config, TargetUpdate, TaskLossReduction
 from unizero_mt.data.replay import TaskReplay, Windows
-from unizero_mt.learn.losses import LatentLossSpec, LossCoefficients, LossInputs, SampledLossInputs, unizero_loss
+from unizero_mt.learn.losses import (LatentLossSpec, LossCoefficients, LossInputs, SampledLossInputs, unizero_loss,
+                                     value_errors)
 from unizero_mt.learn.optimizer import LrSchedule, make_optimizer, set_lr
 from unizero_mt.learn.reanalyze import reanalyze_buffer
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
@@ -71,7 +72,8 @@ class Learner:
                  grad_sync: Callable[[], None] | None = None):
         """``own_tasks``: the tasks whose windows this process trains on (all by default); the loss is
         their sum over the number of all tasks, so that summing it over processes that split the
-        tasks gives the mean over all tasks. ``grad_sync`` runs after backward (the gradients' sum
+        tasks gives the mean over all tasks (their plain sum with ``train.task_loss_reduction=sum``).
+        ``grad_sync`` runs after backward (the gradients' sum
         over processes)."""
         self.model = model
         self.own_tasks = torch.tensor(list(range(legal.shape[0])) if own_tasks is None else own_tasks,
@@ -90,6 +92,9 @@ class Learner:
         self.lr_at = LrSchedule.from_config(cfg.train)
         self.coef = LossCoefficients.from_config(cfg.train)
         self.latent_spec = LatentLossSpec.from_config(cfg)
+        # mean over all tasks (summed over processes that split them), or their sum
+        mean = TaskLossReduction(cfg.train.task_loss_reduction) is TaskLossReduction.mean
+        self.task_loss_scale = 1.0 / self.num_tasks if mean else 1.0
         self.updates = 0  # optimizer steps taken
         self.skipped = 0  # non-finite updates, all told
         self.skipped_in_a_row = 0  # since the last finite one: the divergence test
@@ -147,7 +152,9 @@ class Learner:
                 legal=self.legal[w.task_ids], task_ids=w.task_ids)
             inputs = (SampledLossInputs(**common, policy=out.policy, root_actions=w.root_actions[:, :h])
                       if isinstance(out, ContinuousWorldModelOutput) else LossInputs(**common))
-            return unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks)[1]
+            terms = unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks)[1]
+            predicted = support.to_scalar(out.value_logits.detach().float())
+            return {**terms, **value_errors(predicted, values, value_mask, w.task_ids, self.num_tasks)}
 
     def update(self, windows: Windows) -> UpdateResult:
         """One step on a balanced batch. A non-finite loss or gradient skips the optimizer step."""
@@ -158,7 +165,7 @@ class Learner:
             groups = self.model.task_groups(w.task_ids, int(np.bincount(windows.task_ids).max()))
         terms = self._terms(w, groups)
         with stage(t, "loss"):
-            loss = terms["total"][self.own_tasks].sum() / self.num_tasks
+            loss = terms["total"][self.own_tasks].sum() * self.task_loss_scale
         with stage(t, "backward"):
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()

@@ -24,7 +24,8 @@ import torch.nn.functional as F
 from unizero_mt.config import Config, LatentLoss, LatentNorm, TrainConfig
 from unizero_mt.model.gaussian_policy import Gaussian
 
-LOSS_TERMS = ("latent", "reward", "policy", "value", "entropy")
+LOSS_TERMS = ("latent", "reward", "policy", "value", "entropy")  # the terms of eq. 3; ``total`` and
+# ``latent_shuffled`` (a health signal outside the total) come with them
 
 
 @dataclass
@@ -126,17 +127,47 @@ def sampled_policy_loss(policy: Gaussian, root_actions: torch.Tensor, target: to
     return policy.cross_entropy(root_actions, target)
 
 
+def shuffled(target: torch.Tensor) -> torch.Tensor:
+    """Each row's target replaced by the previous row's ([B, ...], rolled by one row): the control of
+    ``latent_shuffled``. A latent loss that is as low against it as against the true target has collapsed."""
+    return target.roll(1, dims=0)
+
+
+def value_errors(values: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, task_ids: torch.Tensor,
+                 num_tasks: int) -> dict[str, torch.Tensor]:
+    """Health terms outside the total: the value head's mean |v - G| against its n-step targets G ([B, H] each),
+    and against another row's targets (``shuffled``), per task [T]. A value head that learned nothing of its
+    own row's returns is as far from both."""
+    values, targets = values.detach().float(), targets.float()
+    return {"value_error": _per_task_mean((values - targets).abs(), mask, task_ids, num_tasks),
+            "value_error_shuffled": _per_task_mean((values - shuffled(targets)).abs(), mask & shuffled(mask),
+                                                   task_ids, num_tasks)}
+
+
 def unizero_loss(x: LossInputs, coef: LossCoefficients, latent_spec: LatentLossSpec, num_tasks: int,
-                 latent_steps: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                 latent_steps: torch.Tensor | None = None, latent_steps_shuffled: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Total loss (mean over tasks of each task's eq. 3) and the per-task terms, each [T].
 
     The latent term is ``latent_loss``; the policy entropy is taken over the task's legal actions
     and enters with a negative sign (it is maximized). Continuous actions (``SampledLossInputs``): the policy
     term is ``sampled_policy_loss`` and the entropy the Gaussian's over the task's action dims.
     ``latent_steps`` [B, H]: a latent term per step computed by the caller (MuZero's SSL loss), in place of
-    ``latent_loss`` of ``next_latents`` and ``target_latents``.
+    ``latent_loss`` of ``next_latents`` and ``target_latents``; ``latent_steps_shuffled`` [B, H] is the same
+    against ``shuffled`` targets.
+
+    ``latent_shuffled``, a health signal outside the total, is the latent term against another row's target
+    (``shuffled``), over the steps where both rows have one: its gap above ``latent`` says the prediction
+    depends on its own target.
     """
-    latent = latent_loss(x.next_latents, x.target_latents, latent_spec) if latent_steps is None else latent_steps
+    if latent_steps is None:
+        latent = latent_loss(x.next_latents, x.target_latents, latent_spec)
+        with torch.no_grad():
+            latent_steps_shuffled = latent_loss(x.next_latents, shuffled(x.target_latents), latent_spec)
+    else:
+        latent = latent_steps
+        if latent_steps_shuffled is None:
+            raise ValueError("latent_steps needs latent_steps_shuffled, the same term against shuffled targets")
     reward = _soft_ce(x.reward_logits, x.reward_target)
     if isinstance(x, SampledLossInputs):
         policy = sampled_policy_loss(x.policy, x.root_actions.float(), x.policy_target.float())
@@ -155,6 +186,8 @@ def unizero_loss(x: LossInputs, coef: LossCoefficients, latent_spec: LatentLossS
         "policy": _per_task_mean(policy, x.step_mask, x.task_ids, num_tasks),
         "value": _per_task_mean(value, x.value_mask, x.task_ids, num_tasks),
         "entropy": _per_task_mean(entropy, x.step_mask, x.task_ids, num_tasks),
+        "latent_shuffled": _per_task_mean(latent_steps_shuffled.detach(), x.latent_mask & shuffled(x.latent_mask),
+                                          x.task_ids, num_tasks),
     }
     per_task = (coef.latent * terms["latent"] + coef.reward * terms["reward"] + coef.policy * terms["policy"]
                 + coef.value * terms["value"] - coef.entropy * terms["entropy"])

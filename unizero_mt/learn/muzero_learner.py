@@ -24,7 +24,7 @@ from torch.nn import functional as F
 
 from unizero_mt.learn.augment import augment
 from unizero_mt.learn.learner import DeviceWindows, Learner
-from unizero_mt.learn.losses import LossInputs, SampledLossInputs, unizero_loss
+from unizero_mt.learn.losses import LossInputs, SampledLossInputs, shuffled, unizero_loss, value_errors
 from unizero_mt.learn.targets import n_step_value_targets, step_masks
 from unizero_mt.model.heads import TaskGroups
 from unizero_mt.model.muzero.model import MuZeroModel
@@ -58,10 +58,10 @@ class MuZeroLearner(Learner):
         h, t, m = self.train_cfg.horizon, self.timer, self.model
         with stage(t, "targets"):
             values, value_mask = self._values(w, groups)
+            m.train()  # both SSL branches normalize over their batch (BatchNorm1d in train mode)
             with torch.no_grad(), self._autocast():
                 real_next = m.encode(augment(w.frames[:, 1:h + 1], self.train_cfg.augmentation), w.task_ids, groups)
                 target_proj = m.ssl(real_next, with_grad=False)  # [B, H, P]
-        m.train()
         with self._autocast():
             with stage(t, "encoder"):
                 root = m.encode(augment(w.frames[:, :1], self.train_cfg.augmentation), w.task_ids, groups)[:, 0]
@@ -81,5 +81,9 @@ class MuZeroLearner(Learner):
                 legal=self.legal[w.task_ids], task_ids=w.task_ids)
             inputs = (SampledLossInputs(**common, policy=out.policy, root_actions=w.root_actions[:, :h])
                       if m.continuous else LossInputs(**common))
-            return unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks,
-                                latent_steps=ssl_loss(predicted_proj, target_proj))[1]
+            with torch.no_grad():
+                control = ssl_loss(predicted_proj, shuffled(target_proj))
+            terms = unizero_loss(inputs, self.coef, self.latent_spec, self.num_tasks,
+                                 latent_steps=ssl_loss(predicted_proj, target_proj), latent_steps_shuffled=control)[1]
+            predicted = support.to_scalar(out.value_logits.detach().float())
+            return {**terms, **value_errors(predicted, values, value_mask, w.task_ids, self.num_tasks)}

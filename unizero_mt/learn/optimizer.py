@@ -6,10 +6,10 @@ momentum ``train.sgd_momentum`` (0.9, LightZero's), the same decay split.
 
 ``train.lr_schedule=steps`` is the paper's 0.2 -> 0.02 -> 0.002 for MuZero (EfficientZero's steps):
 ``train.lr``, times 0.1 from each boundary on, the boundaries ``train.lr_boundaries`` being fractions
-of the run's updates (replay_ratio x env_steps): [0.5, 0.75] is LightZero's piecewise schedule (x0.1
-at half, x0.01 at three quarters of its ``threshold_training_steps_for_final_lr``), here taken over
-the run's own length so that every budget sees all three rates. The rate is a function of the update
-count alone, so a resumed run continues on the same schedule.
+of the run's updates (replay_ratio x env_steps) by default, so that every budget sees all three rates;
+with ``train.lr_boundary_unit=updates`` they are update counts, as LightZero's piecewise schedule
+(x0.1 at 25k and x0.01 at 50k updates: MuZero's paper recipe), which a short run never reaches.
+The rate is a function of the update count (and, for fractions, of train.env_steps) alone.
 
 A parameter is decayed when it has two or more dims and is neither a bias nor an embedding table:
 linear and conv weights, and the per-task heads' stacked ``[T, in, out]`` weights. Biases (the
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from unizero_mt.config import LrBoundaryUnit, Optimizer, TrainConfig
 from unizero_mt.config import LrSchedule as ScheduleKind
-from unizero_mt.config import Optimizer, TrainConfig
 
 FUSED_DEVICES = ("cpu", "cuda")
 
@@ -70,6 +70,8 @@ class LrSchedule:
     def from_config(tc: TrainConfig) -> LrSchedule:
         if ScheduleKind(tc.lr_schedule) is ScheduleKind.constant:
             return LrSchedule(tc.lr, [])
+        if LrBoundaryUnit(tc.lr_boundary_unit) is LrBoundaryUnit.updates:
+            return LrSchedule(tc.lr, [int(b) for b in tc.lr_boundaries])
         total = math.floor(tc.replay_ratio * tc.env_steps)
         return LrSchedule(tc.lr, [math.floor(f * total) for f in tc.lr_boundaries])
 

@@ -2,8 +2,8 @@
 
 Each ``AtariEnvs`` steps ``num_envs`` copies of one game as a batch and hides backend
 differences behind one ``EnvStep``: (3, 64, 64) uint8 RGB frames, frame skip 4, no sticky
-actions, up to 30 no-op starts, a 108k-frame cap, the unclipped reward and its clipped
-training version, auto-reset in the same step (the frame that ended an episode is returned
+actions (``env.sticky_action_prob``), up to 30 no-op starts, a 108k-frame cap, the unclipped reward and its
+clipped training version, auto-reset in the same step (the frame that ended an episode is returned
 separately as ``final_obs``), and, in training envs, a life loss as ``env.life_loss`` says: by
 default it ends the training episode (``training_end``) but not the game, whose return and
 length are reported when the game ends.
@@ -53,7 +53,8 @@ class AtariEnvs:
                 GAMES[game].ale_id, num_envs, num_threads=cfg.num_threads,
                 img_height=FRAME_SHAPE[1], img_width=FRAME_SHAPE[2], grayscale=False, stack_num=1,
                 frameskip=cfg.frame_skip, maxpool=True, noop_max=cfg.noop_max,
-                max_num_frames_per_episode=cfg.max_episode_frames, repeat_action_probability=0.0,
+                max_num_frames_per_episode=cfg.max_episode_frames,
+                repeat_action_probability=cfg.sticky_action_prob,
                 full_action_space=full_action_space, episodic_life=False, life_loss_info=False,
                 reward_clipping=False, use_fire_reset=False, autoreset_mode="SameStep",
             )
@@ -134,7 +135,7 @@ def make_single_env(game: str, cfg: EnvConfig, full_action_space: bool) -> gym.E
     import ale_py
 
     gym.register_envs(ale_py)
-    env = gym.make(f"ALE/{game}-v5", frameskip=1, repeat_action_probability=0.0,
+    env = gym.make(f"ALE/{game}-v5", frameskip=1, repeat_action_probability=cfg.sticky_action_prob,
                    full_action_space=full_action_space, max_num_frames_per_episode=cfg.max_episode_frames)
     return gym.wrappers.AtariPreprocessing(env, noop_max=cfg.noop_max, frame_skip=cfg.frame_skip,
                                            screen_size=FRAME_SHAPE[1], grayscale_obs=False,

@@ -17,7 +17,8 @@ from unizero_mt.tasks.base import EnvStep, HostSteppedEnvs
 from unizero_mt.tasks.registry import GAMES
 
 NUM_ACTIONS = 6
-README_STICKY_ACTION_PROB = 0.1  # MinAtar's default, used by its random-policy reference (random_play.py)
+# MinAtar's own default (its published curves and random_play.py), a value of env.sticky_action_prob
+MINATAR_STICKY_ACTION_PROB = 0.1
 _SCALE, _BORDER = 6, 2
 _PALETTE = np.array([[255, 80, 80], [80, 255, 80], [80, 80, 255], [255, 255, 80], [255, 80, 255],
                      [80, 255, 255], [255, 160, 40], [160, 40, 255], [40, 160, 120], [200, 200, 200]], np.float32)
@@ -54,7 +55,8 @@ class MinAtarEnvs(HostSteppedEnvs):
 
         self.game = game
         self.num_envs = num_envs
-        self._envs = [Environment(GAMES[game].ale_id, sticky_action_prob=0.0) for _ in range(num_envs)]
+        self._envs = [Environment(GAMES[game].ale_id, sticky_action_prob=cfg.sticky_action_prob)
+                      for _ in range(num_envs)]
         for i, env in enumerate(self._envs):
             env.seed(seed + i)
         self._noop_rng = np.random.default_rng(seed)
@@ -79,6 +81,12 @@ class MinAtarEnvs(HostSteppedEnvs):
         for _ in range(int(self._noop_rng.integers(0, self.noop_max + 1))):
             if env.act(0)[1]:
                 env.reset()
+
+    def restart(self, i: int) -> None:
+        """Start env ``i``'s next episode now (an episode cut short by its caller)."""
+        self._start(self._envs[i])
+        self._returns[i] = 0
+        self._lengths[i] = 0
 
     def reset(self) -> np.ndarray:
         for env in self._envs:
@@ -118,22 +126,38 @@ class MinAtarEnvs(HostSteppedEnvs):
         pass
 
 
-def random_policy_returns(game: str, episodes: int, seed: int = 0) -> np.ndarray:
-    """Returns of ``episodes`` uniformly random episodes under MinAtar's own random-play protocol.
+def random_policy_returns(game: str, episodes: int, cfg: EnvConfig, max_steps: int, full_action_space: bool,
+                          seed: int = 0, num_envs: int = 64) -> np.ndarray:
+    """Returns of the first ``episodes`` episodes of uniformly random actions, played by the envs the agents
+    are evaluated in: ``MinAtarEnvs`` with ``cfg``'s no-op starts and sticky actions, the action set the agents
+    act in (``full_action_space``), each episode cut at ``max_steps`` agent steps (eval.max_episode_steps) with
+    its return so far. The registry's random scores come from it, on the study's protocol.
 
-    That protocol (MinAtar's ``examples/random_play.py``) draws actions uniformly from all 6 actions
-    with MinAtar's default sticky actions and no no-op starts; the registry's random scores come from it.
+    MinAtar's own ``examples/random_play.py`` protocol (all 6 actions, sticky actions 0.1, no no-op starts) is
+    ``cfg`` with ``sticky_action_prob=MINATAR_STICKY_ACTION_PROB, noop_max=0`` and ``full_action_space=True``.
     """
-    from minatar import Environment
-
-    env = Environment(GAMES[game].ale_id, sticky_action_prob=README_STICKY_ACTION_PROB)
-    env.seed(seed)
+    num_envs = min(num_envs, episodes)
+    # Each env plays a fixed quota of episodes: taking the first episodes to end would favour short ones.
+    quota = np.full(num_envs, episodes // num_envs)
+    quota[:episodes % num_envs] += 1
+    envs = MinAtarEnvs(game, num_envs, cfg, full_action_space=full_action_space, training=False, seed=seed)
+    envs.reset()
     rng = np.random.default_rng(seed)
-    returns = np.zeros(episodes)
-    for episode in range(episodes):
-        env.reset()
-        terminated = False
-        while not terminated:
-            reward, terminated = env.act(int(rng.integers(NUM_ACTIONS)))
-            returns[episode] += reward
-    return returns
+    returns: list[list[float]] = [[] for _ in range(num_envs)]
+    steps = np.zeros(num_envs, dtype=np.int64)
+    running = np.zeros(num_envs)
+    while any(len(r) < q for r, q in zip(returns, quota)):
+        envs.send(rng.integers(envs.num_actions, size=num_envs))
+        out = envs.recv()
+        steps += 1
+        running += out.reward
+        cut = ~out.episode_end & (steps >= max_steps)
+        for i in np.flatnonzero(out.episode_end | cut):
+            if len(returns[i]) < quota[i]:
+                returns[i].append(float(out.episode_return[i]) if out.episode_end[i] else float(running[i]))
+            if cut[i]:
+                envs.restart(i)
+        ended = out.episode_end | cut
+        steps[ended] = 0
+        running[ended] = 0
+    return np.concatenate([np.asarray(r) for r in returns])

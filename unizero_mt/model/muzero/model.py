@@ -17,8 +17,11 @@ weights in CPU inference), so the two models' search steps are timed on the same
 
 The SSL projection (EfficientZero's SimSiam-style consistency loss) is training only: a 3-layer MLP
 projection and a 2-layer prediction head on top of it, for the predicted latent; the stop-gradient
-branch is the projection alone. LightZero normalizes them with BatchNorm; LayerNorm is used here, for
-the reason the encoder uses GroupNorm (a row's output never depends on the batch it is in).
+branch is the projection alone. Both are normalized with BatchNorm1d over the batch's rows (as
+EfficientZero and LightZero), in train mode for both branches. The norm must act across rows: the
+SimNorm latents are all positive and nearly parallel at initialization (pairwise cosine ~0.95), and a
+per-row norm (LayerNorm) keeps that shared direction, so one constant projection satisfies the loss
+(-cos = -1 against any target, a shuffled one included). BatchNorm removes the batch's mean direction.
 """
 from __future__ import annotations
 
@@ -54,20 +57,21 @@ def trunk(dim: int, blocks: int) -> nn.Sequential:
 
 
 class SSLProjection(nn.Module):
-    """EfficientZero's projection (D -> P -> P -> P) and prediction head (P -> Q -> P), LayerNorm for BatchNorm."""
+    """EfficientZero's projection (D -> P -> P -> P) and prediction head (P -> Q -> P), BatchNorm1d over rows."""
 
     def __init__(self, dim: int, proj: int, pred: int):
         super().__init__()
-        self.projection = nn.Sequential(nn.Linear(dim, proj), nn.LayerNorm(proj), nn.ReLU(),
-                                        nn.Linear(proj, proj), nn.LayerNorm(proj), nn.ReLU(),
-                                        nn.Linear(proj, proj), nn.LayerNorm(proj))
-        self.prediction = nn.Sequential(nn.Linear(proj, pred), nn.LayerNorm(pred), nn.ReLU(), nn.Linear(pred, proj))
+        self.projection = nn.Sequential(nn.Linear(dim, proj), nn.BatchNorm1d(proj), nn.ReLU(),
+                                        nn.Linear(proj, proj), nn.BatchNorm1d(proj), nn.ReLU(),
+                                        nn.Linear(proj, proj), nn.BatchNorm1d(proj))
+        self.prediction = nn.Sequential(nn.Linear(proj, pred), nn.BatchNorm1d(pred), nn.ReLU(), nn.Linear(pred, proj))
 
     def forward(self, latent: Tensor, with_grad: bool) -> Tensor:
-        """[.., D] -> [.., P]: projection + prediction head (the online branch), or the projection alone, detached."""
-        if with_grad:
-            return self.prediction(self.projection(latent))
-        return self.projection(latent).detach()
+        """[.., D] -> [.., P]: projection + prediction head (the online branch), or the projection alone, detached.
+        Every leading dim is one batch of rows for the norms."""
+        rows = latent.reshape(-1, latent.shape[-1])
+        out = self.prediction(self.projection(rows)) if with_grad else self.projection(rows).detach()
+        return out.reshape(*latent.shape[:-1], out.shape[-1])
 
 
 @dataclass
