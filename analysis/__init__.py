@@ -8,7 +8,7 @@ from unizero_mt.extras import require_for_command
 COMMANDS = {  # command -> the extra's modules it imports, itself or through the modules it uses
     "analysis.curves": ("matplotlib", "scipy"),
     "analysis.health": ("matplotlib",),
-    "analysis.learning_check": ("matplotlib",),
+    "analysis.learning_check": ("matplotlib", "scipy"),
     "analysis.scaling": ("matplotlib", "scipy"),
     "analysis.scores": ("scipy",),
     "analysis.study": ("matplotlib", "scipy", "sklearn", "threadpoolctl"),

@@ -7,7 +7,9 @@
 Each group is one or more eval.csv files (one per seed) of runs with the same settings. The
 figure has one panel per game: every seed as a thin line, the group's mean as a thick one, and the
 uniformly random policy's return (the registry's) as a dotted line. The table gives each group's
-final and best evaluation per game, as the mean over seeds with every seed's value.
+final and best evaluation per game, as the mean over seeds with every seed's value, and the final and
+late returns (a seed's late return: the mean of its last two evaluations) with the 95% t-interval of the
+mean over seeds; ``late_above_random`` says whether that interval lies above the random return.
 """
 from __future__ import annotations
 
@@ -41,15 +43,33 @@ def read_groups(specs: list[str]) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
+def t_interval(values: pd.Series) -> tuple[float, float]:
+    """The 95% t-interval of the mean of ``values`` (seeds as the units); NaN for one value."""
+    from scipy import stats
+
+    n = len(values)
+    if n < 2:
+        return float("nan"), float("nan")
+    half = float(stats.t.ppf(0.975, n - 1)) * float(values.std(ddof=1)) / n ** 0.5
+    return float(values.mean()) - half, float(values.mean()) + half
+
+
 def summary_table(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per group and game: the final and best evaluation return, mean over seeds and each seed's."""
+    """Per group and game: the final, late (last two evaluations) and best evaluation return, the mean over seeds
+    with its 95% t-interval and each seed's value."""
     per_seed = rows.sort_values("env_steps").groupby(["group", "task", "seed"]).agg(
-        final_steps=("env_steps", "last"), final=("return_mean", "last"), best=("return_mean", "max"))
+        final_steps=("env_steps", "last"), final=("return_mean", "last"), best=("return_mean", "max"),
+        late=("return_mean", lambda v: v.iloc[-2:].mean()))
     out = per_seed.groupby(["group", "task"]).agg(
         seeds=("final", "size"), final_steps=("final_steps", "min"), final_mean=("final", "mean"),
-        final_std=("final", "std"), best_mean=("best", "mean"),
+        final_std=("final", "std"), late_mean=("late", "mean"), best_mean=("best", "mean"),
         final_per_seed=("final", lambda v: " / ".join(f"{x:.1f}" for x in v))).reset_index()
+    for name in ("final", "late"):
+        bounds = per_seed.groupby(["group", "task"])[name].apply(t_interval)
+        out[f"{name}_low"] = [bounds[(g, t)][0] for g, t in zip(out["group"], out["task"])]
+        out[f"{name}_high"] = [bounds[(g, t)][1] for g, t in zip(out["group"], out["task"])]
     out["random"] = [GAMES[t].random_score if t in GAMES else float("nan") for t in out["task"]]
+    out["late_above_random"] = out["late_low"] > out["random"]
     return out
 
 

@@ -88,9 +88,10 @@ def test_the_monitor_warns_once_per_crossing_and_once_on_recovery(tmp_path):
     monitor = HealthMonitor(tmp_path / "health.csv", warn=seen.append)
     after = THRESHOLDS["latent_gap"].after_updates
     monitor.record(after - 1, 10, {("Pong", "latent_gap"): 0.0})  # before the threshold applies
-    for update, value in ((after, 0.0), (after + 1, 0.01), (after + 2, 0.5)):
+    bound = THRESHOLDS["latent_gap"].bound
+    for update, value in ((after, 0.0), (after + 1, bound / 2), (after + 2, 0.5)):
         monitor.record(update, 10, {("Pong", "latent_gap"): value})
-    assert len(seen) == 2 and "below 0.05" in seen[0] and "back at" in seen[1]
+    assert len(seen) == 2 and f"below {bound}" in seen[0] and "back at" in seen[1]
     assert len(list(csv.DictReader((tmp_path / "health.csv").open()))) == 4
 
 

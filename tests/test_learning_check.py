@@ -20,6 +20,11 @@ def test_table_gives_final_and_best_per_group_and_game(tmp_path):
     assert row["seeds"] == 2 and row["final_steps"] == 200
     assert row["final_mean"] == pytest.approx(2.5) and row["best_mean"] == pytest.approx(3.5)
     assert row["final_per_seed"] == "3.0 / 2.0" and row["random"] > 0
+    # late: mean of the last two evaluations per seed (2.0, 3.0); t(0.975, 1) = 12.706, std of the mean 0.5
+    assert row["late_mean"] == pytest.approx(2.5)
+    assert row["late_low"] == pytest.approx(2.5 - 12.706 * 0.5, abs=1e-3)
+    assert row["final_high"] == pytest.approx(2.5 + 12.706 * 0.5, abs=1e-3)
+    assert not row["late_above_random"]
 
 
 def test_cli_writes_figure_and_table_and_names_bad_input(tmp_path, capsys):

@@ -13,7 +13,7 @@ from unizero_mt.run_files import EVAL_COLUMNS, CsvLog, read_rows
 
 # Hand-computed: MinAtar is random-normalized, (R - random) / |random|; Atari human-normalized.
 SUITES = {
-    "minatar": ({"MinAtarBreakout": [1.072, 1.072], "MinAtarSeaquest": [0.2, 0.316]},  # random 0.536, 0.086
+    "minatar": ({"MinAtarBreakout": [1.48, 1.48], "MinAtarSeaquest": [0.295, 0.413]},  # random 0.740, 0.118
                 "random-normalized", [1.0, 2.0]),
     "atari": ({"Pong": [-3.05, -3.05], "Boxing": [11.1, 13.1]},  # random -20.7 / human 14.6, 0.1 / 12.1
               "human-normalized", [0.5, 1.0]),

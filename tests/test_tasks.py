@@ -192,24 +192,42 @@ def test_minatar_episode_end_resets_only_the_ended_envs():
 
 
 def test_minatar_random_scores_match_the_published_breakout_reference():
+    """MinAtar's own random-play protocol (sticky actions 0.1, no no-op starts), through the agents' envs."""
+    from unizero_mt.tasks.minatar import MINATAR_STICKY_ACTION_PROB, random_policy_returns
     from unizero_mt.tasks.registry import MINATAR_README_RANDOM_BREAKOUT
 
     mean, stderr = MINATAR_README_RANDOM_BREAKOUT
-    assert abs(GAMES["MinAtarBreakout"].random_score - mean) < 3 * stderr
+    cfg = EnvConfig(sticky_action_prob=MINATAR_STICKY_ACTION_PROB, noop_max=0)
+    returns = random_policy_returns("MinAtarBreakout", 1000, cfg, 2000, full_action_space=True, seed=0)
+    assert abs(returns.mean() - mean) < 3 * np.hypot(stderr, returns.std() / np.sqrt(len(returns)))
 
 
 @pytest.mark.parametrize("game", [
-    "MinAtarBreakout", "MinAtarSpaceInvaders", "MinAtarSeaquest", "MinAtarAsterix",
+    "MinAtarBreakout", "MinAtarSeaquest", "MinAtarAsterix",
+    pytest.param("MinAtarSpaceInvaders", marks=pytest.mark.slow),  # ~30 s
     pytest.param("MinAtarFreeway", marks=pytest.mark.slow),  # 2500-step episodes: ~30 s
 ])
-def test_minatar_random_scores_are_the_measured_random_policy_returns(game):
+def test_minatar_random_scores_lie_in_a_fresh_measurement_s_ci_on_the_agents_protocol(game):
+    """A new seed's 1000 episodes in the agents' evaluation envs (no sticky actions, 0..30 no-op starts, the full
+    action set, the study's 2,000-step cap): the registry's score lies within their 95% CI."""
+    from unizero_mt.tasks.minatar import random_policy_returns
+    from unizero_mt.tasks.random_scores import STUDY_MAX_EPISODE_STEPS, mean_ci
+
+    returns = random_policy_returns(game, 1000, EnvConfig(), STUDY_MAX_EPISODE_STEPS, full_action_space=True, seed=1)
+    mean, half = mean_ci(returns)
+    assert abs(GAMES[game].random_score - mean) <= half
+
+
+def test_sticky_actions_repeat_the_previous_action():
     from unizero_mt.tasks.minatar import random_policy_returns
 
-    assert round(float(random_policy_returns(game, 1000, seed=0).mean()), 3) == GAMES[game].random_score
+    sticky = random_policy_returns("MinAtarBreakout", 300, EnvConfig(sticky_action_prob=0.9), 2000, True, seed=0)
+    plain = random_policy_returns("MinAtarBreakout", 300, EnvConfig(), 2000, True, seed=0)
+    assert not np.array_equal(sticky, plain)
 
 
 @pytest.mark.parametrize("game, score, expected", [
-    ("MinAtarBreakout", 0.536, 0.0), ("MinAtarBreakout", 1.072, 1.0), ("MinAtarSeaquest", 0.0, -1.0),
+    ("MinAtarBreakout", 0.740, 0.0), ("MinAtarBreakout", 1.48, 1.0), ("MinAtarSeaquest", 0.0, -1.0),
     ("Pong", -41.4, -1.0),
 ])
 def test_random_normalized_score(game, score, expected):

@@ -63,15 +63,17 @@ class HealthCheckFailed(RuntimeError):
 
 
 THRESHOLDS: dict[str, Threshold] = {
-    # Sparse rewards keep values near 0 for a while in healthy runs: judged only after 1,000 updates.
-    "value_gap": Threshold(0.02, True, 1000, "the value head is as far from its own n-step targets as from "
+    # Sparse rewards keep healthy values near 0 for a while (0.02 at update 1,150 in a MuZero SpaceInvaders run,
+    # 0.1-0.3 later); a value head trained on other windows' targets goes negative (-0.3).
+    "value_gap": Threshold(0.0, True, 1000, "the value head is as far from its own n-step targets as from "
                                              "another window's: it learned nothing of its returns"),
     # Half the dormant units of the trunk: a run that lost most of its plasticity.
     "dormant": Threshold(0.5, False, 0, "over half the trunk's hidden units are tau-dormant (lost plasticity)"),
     # Collapsed latents: every observation encodes to nearly one vector.
     "latent_cosine": Threshold(0.999, False, 200, "the probe's latents are nearly parallel (a collapsed encoder)"),
-    # A LayerNorm SSL projection gave exactly 0 (-0.99508 against both targets); healthy runs hold 0.3-1.
-    "latent_gap": Threshold(0.05, True, 200, "the latent loss is as low against a shuffled target as against "
+    # A LayerNorm SSL projection gave 0.000-0.003 (-0.99508 against both targets); healthy runs open from 0.05-0.1
+    # in the first phase of a multitask MuZero run to 0.3-1 by update 1,500.
+    "latent_gap": Threshold(0.02, True, 500, "the latent loss is as low against a shuffled target as against "
                                               "the true one: the prediction ignores its target (collapsed)"),
 }
 

@@ -6,10 +6,18 @@ MinAtar games (a cheap 10x10 benchmark for learning checks on a CPU) have no hum
 published per-game reference score that could be confirmed: the MinAtar README shows the DQN and
 actor-critic baselines of the MinAtar paper (Young & Tian 2019, arXiv:1903.03176) only as plots.
 Their human-normalized score is NaN; analysis uses the random-normalized return
-(score - random) / random instead. The random score is the
-protocol of MinAtar's own `examples/random_play.py` (1000 episodes, actions uniform over the 6
-actions, MinAtar's default sticky actions 0.1), measured with `minatar.random_policy_returns`
-(minatar 1.0.15, seed 0). The MinAtar README reports Breakout at 0.5 +/- 0.023 under that protocol.
+(score - random) / random instead. The random score is measured on the agents' own evaluation protocol
+(``python -m unizero_mt.tasks.random_scores --episodes 10000``: seed 0, minatar 1.0.15; Freeway 1000
+episodes, whose 2,500-step episodes make 10,000 slow): uniform actions over the 6 actions of the full
+action set the multitask runs act in, no sticky actions (``env.sticky_action_prob=0``), 0..30 no-op
+starts, episodes cut at 2,000 steps (only Freeway's reach it). Measured with 95% CIs (mean +/- half-width),
+full set / each game's minimal set (single-task runs): Breakout 0.740 +/- 0.017 / 0.673 +/- 0.016,
+SpaceInvaders 2.282 +/- 0.046 / 3.414 +/- 0.065, Asterix 0.507 +/- 0.017 / 0.493 +/- 0.017, Freeway
+0.129 +/- 0.022 / 0.309 +/- 0.034, Seaquest 0.118 +/- 0.008 / 0.118 +/- 0.008. One score per game, the
+full set's, normalizes every group.
+MinAtar's own `examples/random_play.py` protocol (sticky actions 0.1, no no-op starts), which its
+published curves use and the registry used before, gives Breakout 0.530 +/- 0.044 (its README: 0.5 +/-
+0.023), SpaceInvaders 2.795 +/- 0.143, Asterix 0.479 +/- 0.052.
 
 DMControl tasks (the paper's 18 proprioceptive tasks, continuous actions) report raw returns:
 every suite reward lies in [0, 1] per frame, so a 1,000-frame episode scores 0..``DMC_MAX_RETURN``.
@@ -110,11 +118,11 @@ GAMES: dict[str, GameInfo] = {g.name: g for g in [
     _game("RoadRunner", "road_runner", 11.5, 7845.0),
     _game("Seaquest", "seaquest", 68.4, 42054.7),
     _game("UpNDown", "up_n_down", 533.4, 11693.2),
-    _minatar("MinAtarBreakout", "breakout", 0.536),
-    _minatar("MinAtarSpaceInvaders", "space_invaders", 2.898),
-    _minatar("MinAtarAsterix", "asterix", 0.469),
-    _minatar("MinAtarFreeway", "freeway", 0.134),
-    _minatar("MinAtarSeaquest", "seaquest", 0.086),
+    _minatar("MinAtarBreakout", "breakout", 0.740),
+    _minatar("MinAtarSpaceInvaders", "space_invaders", 2.282),
+    _minatar("MinAtarAsterix", "asterix", 0.507),
+    _minatar("MinAtarFreeway", "freeway", 0.129),
+    _minatar("MinAtarSeaquest", "seaquest", 0.118),
     *[_dmc(name) for name in DMC_TASKS],
     # VisualMatch (tasks/visual_match.py): the return is the success (0/1); the random score is the measured success
     # rate of uniform random actions, 0.053 (``visual_match.random_policy_success(60, 20000)``; 0.052 at
