@@ -7,7 +7,8 @@
 
 ``run`` trains, on the preset ``conf/experiment/minatar_study.yaml`` (minatar3, 20,000 env steps per game for
 every run) and for each of --seeds: one UniZero multitask model at each of --multitask-nlayers; one MuZero
-multitask model (``model.kind=muzero``, its hyperparameters from conf/model_kind/muzero.yaml) at the nlayer
+multitask model (``model.kind=muzero``, the recipe --muzero-recipe of conf/model_kind/muzero.yaml, by default
+``small_budget``: docs/learning.md's check found the paper's recipe at random at this budget) at the nlayer
 whose searched-network parameters are closest to UniZero's at --single-task-nlayer (``study_plan.match_muzero_nlayer``;
 --muzero-nlayer fixes it instead); one UniZero single-task model per game at --single-task-nlayer, with the
 paper's single-task settings (minimal action set, batch in the paper's single:multitask ratio 64:32 over the
@@ -61,6 +62,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     p.add_argument("--single-task-nlayer", type=int, default=2,
                    help="UniZero single-task nlayer, and the UniZero size MuZero is matched to (%(default)s)")
     p.add_argument("--muzero-nlayer", type=int, help="MuZero's nlayer (default: matched by parameters)")
+    p.add_argument("--muzero-recipe", default="small_budget", help="MuZero's train.recipe (%(default)s)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="(%(default)s)")
     p.add_argument("--max-parallel", type=int, default=2, help="jobs at once (%(default)s)")
     p.add_argument("--cpus-per-job", type=int, default=1, help="torch threads per job (%(default)s)")
@@ -106,7 +108,8 @@ def study_entries(args: argparse.Namespace, overrides: list[str],
         raise LaunchError("training override model.kind: the study sets each group's world model")
     if muzero_nlayer is None:
         muzero_nlayer = args.muzero_nlayer or muzero_match(args, overrides).nlayer
-    muzero, _ = sweep.parse_args([*common, "--nlayers", str(muzero_nlayer), "--grid", MUZERO])
+    muzero, _ = sweep.parse_args([*common, "--nlayers", str(muzero_nlayer), "--grid", MUZERO,
+                                  f"train.recipe={args.muzero_recipe}"])
     single, _ = sweep.parse_args([*common, "--nlayers", str(args.single_task_nlayer), "--single-task"])
     batch = f"train.task_batch_size={single_task_batch(overrides)}"
     entries = (sweep.build_entries(multitask, base) + sweep.build_entries(muzero, base)

@@ -26,7 +26,7 @@ def planned(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
 
 
 def test_the_study_plans_21_runs_in_four_groups_of_three_seeds_longest_first(planned):
-    groups = {"nl4": "multitask", "nl2": "multitask", "nl1": "multitask", "nl2_kind-muzero": "multitask"}
+    groups = {"nl4": "multitask", "nl2": "multitask", "nl1": "multitask", "nl2_kind-muzero_recipe-small-budget": "multitask"}
     expected = [f"{g}_s{s}" for g in groups for s in (0, 1, 2)]
     expected += [f"st_{game}_nl2_s{s}" for game in GAMES for s in (0, 1, 2)]
     assert sorted(planned) == sorted(expected) and {j["state"] for j in planned.values()} == {"dry-run"}
@@ -34,9 +34,9 @@ def test_the_study_plans_21_runs_in_four_groups_of_three_seeds_longest_first(pla
         assert (planned[name]["group"], planned[name]["mode"]) == (name.rsplit("_s", 1)[0], "multitask")
     assert {planned[n]["group"] for n in expected[12:]} == {"st_nl2"}
     for name, job in planned.items():
-        muzero = job["group"] == "nl2_kind-muzero"
+        muzero = job["group"] == "nl2_kind-muzero_recipe-small-budget"
         assert ("model.kind=muzero" in job["overrides"]) == muzero, name
-        assert (job["grid"] == {"model.kind": "muzero"}) == muzero, name
+        assert (job["grid"] == {"model.kind": "muzero", "train.recipe": "small_budget"}) == muzero, name
 
 
 def test_every_group_composes_with_the_same_env_steps_and_its_own_settings(planned):
@@ -45,14 +45,16 @@ def test_every_group_composes_with_the_same_env_steps_and_its_own_settings(plann
     assert {c.eval.interval for c in configs.values()} == {5_000}
     assert {c.train.checkpoint_interval for c in configs.values()} == {2_500}
     assert {c.env.minatar_obs for c in configs.values()} == {EnvConfig.minatar_obs}  # not forced by the preset
-    for group, seeds in (("nl4", 3), ("nl2_kind-muzero", 3), ("st_nl2", 9)):
+    for group, seeds in (("nl4", 3), ("nl2_kind-muzero_recipe-small-budget", 3), ("st_nl2", 9)):
         assert sum(j["group"] == group for j in planned.values()) == seeds
-    unizero_mt, muzero, single = configs["nl2_s0"], configs["nl2_kind-muzero_s1"], configs["st_MinAtarSeaquest_nl2_s2"]
+    unizero_mt, single = configs["nl2_s0"], configs["st_MinAtarSeaquest_nl2_s2"]
+    muzero = configs["nl2_kind-muzero_recipe-small-budget_s1"]
     assert (muzero.model.kind, muzero.train.seed) == (ModelKind.muzero, 1)
     assert {c.model.kind for n, c in configs.items() if "muzero" not in n} == {ModelKind.unizero}
-    # MuZero multitask keeps the multitask per-task batch, not its single-task 256; its own optimizer applies
+    # MuZero multitask keeps the multitask per-task batch, not its single-task 256; its small-budget recipe applies
     assert muzero.train.task_batch_size == unizero_mt.train.task_batch_size == 16
-    assert (muzero.train.optimizer.value, muzero.train.lr, unizero_mt.train.lr) == ("sgd", 0.2, 3e-4)
+    assert (muzero.train.recipe, muzero.train.optimizer.value, muzero.train.lr) == ("small_budget", "adamw", 3e-4)
+    assert (muzero.train.latent_coef, muzero.train.target.value, unizero_mt.train.latent_coef) == (2.0, "hard", 10.0)
     assert muzero.tasks.games == unizero_mt.tasks.games == list(GAMES) and unizero_mt.tasks.full_action_space
     # single-task: the game alone, its minimal action set, the paper's 64:32 batch ratio, nlayer 2
     assert single.tasks.games == ["MinAtarSeaquest"] and single.tasks.full_action_space is False
@@ -132,19 +134,19 @@ def test_plan_prints_every_run_the_sizes_and_the_projected_time(tmp_path, capsys
     out = capsys.readouterr().out
     for e in entries:
         assert f"{e.name} " in out and " ".join(e.overrides) in out
-    assert "group nl2_kind-muzero: muzero, 3 games, " in out and "SSL projection" in out
+    assert "group nl2_kind-muzero_recipe-small-budget: muzero, 3 games, " in out and "SSL projection" in out
     configs = {e.name: compose(e.overrides) for e in entries}
     hours, wall = study_plan.project(entries, configs, study_plan.read_bench(bench), 2, 0)
     assert hours["nl4_s0"] == pytest.approx((2_500 * 0.2 + 5_000 * 0.1 + 9_600 * 0.2 / 24) / 3600)
     assert f"idle cores: {wall:.1f} h" in out and "test CPU" in out
     # the same costs everywhere: MuZero has no reanalyze, so its runs are the shortest and start last
-    assert out.index("\n  st_MinAtarSeaquest_nl2_s1 ") < out.index("\n  nl2_kind-muzero_s0 ")
+    assert out.index("\n  st_MinAtarSeaquest_nl2_s1 ") < out.index("\n  nl2_kind-muzero_recipe-small-budget_s0 ")
     args.bench = fake_bench(tmp_path / "slow_muzero.json", entries)
     slow = study_plan.read_bench(args.bench)
     slow["costs"]["muzero_multitask_suite_nl2"]["update_busy_s"] = 1.0
     args.bench.write_text(json.dumps(slow))
     ordered, _, hours = launch_study.longest_first(args, entries, configs)
-    assert [e.name for e in ordered[:2]] == ["nl2_kind-muzero_s0", "nl2_kind-muzero_s1"]
+    assert [e.name for e in ordered[:2]] == ["nl2_kind-muzero_recipe-small-budget_s0", "nl2_kind-muzero_recipe-small-budget_s1"]
     assert [hours[e.name] for e in ordered] == sorted(hours.values(), reverse=True)
     partial = study_plan.read_bench(bench)
     del partial["costs"]["muzero_multitask_suite_nl2"]

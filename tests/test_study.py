@@ -266,7 +266,8 @@ def test_dmc_scores_are_return_over_1000(tmp_path):
 
 def test_study_smoke_runs_then_analyze_builds_every_figure_and_rebuilds_from_the_copies(study_smoke, tmp_path):
     jobs = manifest_jobs(study_smoke)
-    assert sorted(jobs) == ["nl1_kind-muzero_s0", "nl1_kind-muzero_s1", "nl1_s0", "nl1_s1",
+    assert sorted(jobs) == ["nl1_kind-muzero_recipe-small-budget_s0", "nl1_kind-muzero_recipe-small-budget_s1",
+                            "nl1_s0", "nl1_s1",
                             "st_MinAtarBreakout_nl1_s0", "st_MinAtarBreakout_nl1_s1",
                             "st_MinAtarSpaceInvaders_nl1_s0", "st_MinAtarSpaceInvaders_nl1_s1"]
     assert {j["state"] for j in jobs.values()} == {"done"}
@@ -276,7 +277,8 @@ def test_study_smoke_runs_then_analyze_builds_every_figure_and_rebuilds_from_the
         assert (out / f"{stem}.png").stat().st_size > 0, stem
     copied = {p.relative_to(out / "runs").as_posix() for p in (out / "runs").rglob("*") if p.is_file()}
     assert copied == {f"{run}/{f}" for run in jobs for f in ("run.json", "config.yaml", "metrics/eval.csv",
-                                                             "metrics/train.csv", "console.log")}  # no checkpoints
+                                                             "metrics/train.csv", "metrics/health.csv",
+                                                             "console.log")}  # no checkpoints
     assert all("[train] env_steps" in (out / "runs" / run / "console.log").read_text() for run in jobs)
     latents = tsne.load_latents(out / "latents.npz")
     assert {g: z.shape[0] for g, z in latents.items()} == {"MinAtarBreakout": 40, "MinAtarSpaceInvaders": 40}
