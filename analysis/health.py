@@ -23,7 +23,7 @@ from unizero_mt.health import THRESHOLDS
 from unizero_mt.run_files import HEALTH_FILE, RunFolderError, find_run_dirs
 
 SIGNALS = ("latent_gap", "value_gap", "acting_error", "latent_cosine", "latent_rank", "dormant", "grad_cosine",
-           "grad_share", "value_error")
+           "grad_share", "value_error", "visit_entropy", "prior_agreement")
 
 
 def load_health(run_dir: str | Path) -> pd.DataFrame:

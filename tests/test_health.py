@@ -33,7 +33,7 @@ def test_a_healthy_run_fires_no_warning_and_logs_every_signal(tmp_path, capsys):
     rows = health_rows(tmp_path)
     names = {r["signal"] for r in rows}
     assert {"latent_gap", "acting_error", "latent_cosine", "latent_rank", "dormant", "grad_cosine", "grad_share",
-            "value_error", "value_gap"} <= names
+            "value_error", "value_gap", "visit_entropy", "prior_agreement"} <= names
     acting = [float(r["value"]) for r in rows if r["signal"] == "acting_error"]
     assert acting and max(acting) < 1e-6  # the same weights on both paths: float rounding only
 

@@ -16,7 +16,8 @@ Signals from every update (no extra compute):
 and, after every update phase, on a probe of ``train.health.probe_windows`` replay windows per task drawn by
 a generator of their own (``health_probes``): ``acting_error`` (a mismatch stops the run unless
 ``train.health.strict=false``), ``latent_cosine`` and ``latent_rank``; every ``train.health.interval`` updates
-also ``dormant`` and the multitask gradient conflict (``grad_cosine``, ``grad_share``). The probes draw from
+also ``dormant``, the multitask gradient conflict (``grad_cosine``, ``grad_share``) and the search's
+``visit_entropy`` and ``prior_agreement`` on the probe's roots. The probes draw from
 their own generators and restore torch's, so health signals never change what a run learns.
 """
 from __future__ import annotations
@@ -33,7 +34,8 @@ from torch import nn
 
 from unizero_mt.config import Config
 from unizero_mt.data.replay import TaskReplay, sample_balanced
-from unizero_mt.health_probes import acting_error, dormant_fraction, gradient_conflict, representation
+from unizero_mt.health_probes import (acting_error, dormant_fraction, gradient_conflict, representation,
+                                      search_signals)
 from unizero_mt.learn.learner import Learner, to_device
 from unizero_mt.run_files import HEALTH_COLUMNS, CsvLog
 
@@ -142,6 +144,8 @@ class HealthChecks:
             if learner.updates // interval > updates_before // interval:
                 signals[("all", "dormant")] = dormant_fraction(learner, w)
                 signals.update(gradient_conflict(learner, w, self.games, self.tasks))
+                signals.update(search_signals(actor_model, w, learner.legal, self.cfg.search,
+                                              self.cfg.search.infer_context, self.games, self.tasks))
         if error > acting_tolerance(device) and not self.health.strict:
             _warn(f"health: acting_error {error:.3g} after update {learner.updates}, above its tolerance "
                   f"{acting_tolerance(device):g}: the actor acts with other weights than it learns")

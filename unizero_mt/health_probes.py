@@ -10,6 +10,9 @@
     grad_cosine      cosine between per-task gradients on the shared parameters (encoder + trunk), pairwise
                      (``grad_cosine_<i>_<j>``) and as a mean, with each task's ``grad_share`` of their norms;
                      every ``train.health.interval`` updates, one forward and T backward passes
+    visit_entropy    entropy of the root visit distributions of a greedy search (no noise) of the probe's roots,
+    prior_agreement  and the fraction of those roots whose most-visited action is the prior's argmax (discrete
+                     actions); every ``train.health.interval`` updates, one search of the probe
 """
 from __future__ import annotations
 
@@ -27,7 +30,9 @@ from unizero_mt.model.gaussian_policy import Gaussian
 from unizero_mt.model.muzero.model import MuZeroModel, ResidualMLP
 from unizero_mt.model.sessions import open_search
 from unizero_mt.model.unizero.transformer import MLP
+from unizero_mt.config import SearchConfig
 from unizero_mt.search.interface import NodeEval, SampledNodeEval
+from unizero_mt.search.run import search_roots
 
 DORMANT_TAU = 0.025
 
@@ -188,4 +193,32 @@ def gradient_conflict(learner: Learner, w: DeviceWindows, games: list[str], task
     share = norms / norms.sum().clamp(min=1e-12)
     out.update({(game, "grad_share"): v for game, v in zip(games, share.tolist())})
     return out
+
+
+@torch.no_grad()
+def search_signals(actor_model: nn.Module, w: DeviceWindows, legal: Tensor, cfg: SearchConfig, context_steps: int,
+                   games: list[str], tasks: list[int]) -> dict[tuple[str, str], float]:
+    """visit_entropy and prior_agreement per task, from one greedy search of the probe's roots (empty contexts)."""
+    actor_model.eval()
+    obs, task_ids = w.frames[:, 0], w.task_ids
+    rows = obs.shape[0]
+    context = Context.empty(rows, context_steps, actor_model.latent_dim, obs.device,
+                            legal.shape[1] if actor_model.continuous else None)
+    session, root, _ = open_search(actor_model, obs, task_ids, context, cfg.num_simulations,
+                                   actor_model.task_groups(task_ids))
+    generator = torch.Generator(device=obs.device).manual_seed(0)
+    out = search_roots(session, root, legal[task_ids], cfg, add_noise=False, greedy=True, generator=generator)
+    p = out.policy.float()
+    entropy = -(p * p.clamp(min=1e-12).log()).sum(-1)  # [R]
+    agree = None
+    if isinstance(root, NodeEval):
+        prior = root.prior_logits.float().masked_fill(~legal[task_ids], float("-inf"))
+        agree = (out.visit_counts.argmax(-1) == prior.argmax(-1)).float()
+    signals: dict[tuple[str, str], float] = {}
+    for game, k in zip(games, tasks):
+        mine = task_ids == k
+        signals[(game, "visit_entropy")] = float(entropy[mine].mean())
+        if agree is not None:
+            signals[(game, "prior_agreement")] = float(agree[mine].mean())
+    return signals
 
