@@ -156,3 +156,31 @@ def test_a_resume_that_cannot_be_exact_says_why():
     assert "off the eval.interval=16 grid" in resume_differences(saved(), whole, 40, 8, [16, 32, 40])[0]
     assert "train.precision 'fp32' -> 'auto'" in resume_differences(
         saved(), compose([*atari, "train.precision=auto"]), 32, 8, [16, 32])[0]
+
+
+def test_an_env_that_does_not_replay_to_its_saved_state_is_named(monkeypatch):
+    """Rebuilt from its seed and its logged calls, an env must show the saved observations; one that does not
+    (here: rebuilt with another seed, as a non-deterministic env would behave) is named, and the rest restore."""
+    import numpy as np
+    import torch
+
+    from unizero_mt import collect
+    from unizero_mt.run_setup import build_model, legal_actions
+
+    cfg = compose([*overrides("visual_match", "muzero"), "env.num_envs=4"])
+    legal = legal_actions(cfg, torch.device("cpu"))
+    model = build_model(cfg, legal)
+    actor = collect.Actor(model, cfg, legal, 4, training=True, seed=3)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(30):  # past the end of a 17-step episode: an env reset inside the log
+        out, latents = actor.search(generator)
+        actor.step(out, latents)
+    saved = actor.state_dict()
+    restored = collect.Actor(model, cfg, legal, 4, training=True, seed=99)
+    assert restored.load_state_dict(saved) == []
+    assert np.array_equal(restored.envs[0].grid, actor.envs[0].grid) and restored.envs[0].steps.tolist() == \
+        actor.envs[0].steps.tolist()
+
+    make = collect.make_envs
+    monkeypatch.setattr(collect, "make_envs", lambda *args, seed, **kwargs: make(*args, seed=seed + 1, **kwargs))
+    assert collect.Actor(model, cfg, legal, 4, training=True, seed=3).load_state_dict(saved) == ["VisualMatch"]

@@ -14,7 +14,7 @@ import pytest
 
 from unizero_mt import run_files, train_state
 from unizero_mt.hydra_app import compose
-from unizero_mt.run_files import RunFolderError
+from unizero_mt.run_files import RunFolderError, RunWriteError
 from unizero_mt.run_folder import RunFolder
 from unizero_mt.train import train
 
@@ -47,7 +47,8 @@ def test_a_full_disk_during_a_checkpoint_fails_in_one_line_and_keeps_the_previou
     with pytest.raises(RunFolderError) as failed:
         train(compose(TINY), run)
     message = str(failed.value)
-    assert "\n" not in message and "replay_0.npz: could not be written (No space left on device)" in message
+    assert isinstance(failed.value, RunWriteError) and "\n" not in message
+    assert "replay_0.npz: could not be written (No space left on device)" in message
     assert "free there" in message and "step_000000032" in message
     info = status(run)
     assert info["status"] == "failed" and "No space left on device" in info["error"]

@@ -65,9 +65,12 @@ class Actor:
                          training=self.training, seed=seed)
 
     def _reset_envs(self) -> np.ndarray:
-        for log in self.logs:
+        parts = []
+        for log, env in zip(self.logs, self.envs):
             log.reset()
-        return self._observations([env.reset() for env in self.envs])
+            parts.append(env.reset())
+            log.observe(parts[-1])
+        return self._observations(parts)
 
     def state_dict(self) -> dict:
         """What the next step depends on besides the weights and the RNG streams: the envs (as their logs), the
@@ -79,8 +82,8 @@ class Actor:
 
     def load_state_dict(self, state: dict) -> list[str]:
         """Continue from ``state`` (``state_dict``): rebuild each task's envs from their seed and replay their log.
-        Returns the tasks whose replayed envs do not show the saved observations (an env that is not deterministic
-        given its seed and actions): those go on from different states than the saved run's."""
+        Returns the tasks whose replayed envs did not give the observations the saved ones gave (an env that is not
+        deterministic given its seed and actions): those go on from other states than the saved run's."""
         if list(state["games"]) != self.games or int(state["num_envs"]) != self.num_envs:
             raise ValueError(f"actor state of {state['games']} x {state['num_envs']} envs, this actor has "
                              f"{self.games} x {self.num_envs}")
@@ -90,9 +93,7 @@ class Actor:
             log = EnvLog.from_state(saved)
             self.envs[k].close()
             self.envs[k], self.logs[k] = self._make_envs(game, log.seed), log
-            replayed = log.replay(self.envs[k])
-            rows = slice(k * self.num_envs, (k + 1) * self.num_envs)
-            if replayed is None or not np.array_equal(self.padded(replayed), self.obs[rows]):
+            if not log.replay(self.envs[k]):
                 mismatched.append(game)
         for name, saved_tensor in state["context"].items():
             getattr(self.context, name).copy_(saved_tensor.to(self.device))
@@ -164,6 +165,8 @@ class Actor:
             self.context.push(self.slots, latents, out.action)
         with stage(t, "env_step"):
             steps = [env.recv() for env in self.envs]
+            for log, s in zip(self.logs, steps):
+                log.observe(s.obs)
             self.obs = self._observations([s.obs for s in steps])
         with stage(t, "context"):
             ended = np.concatenate([s.training_end for s in steps])

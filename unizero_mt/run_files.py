@@ -65,10 +65,13 @@ def free_space(path: Path) -> str:
     return f"{free / 2**30:.2f} GiB" if free >= 2**30 else f"{free / 2**20:.1f} MiB"
 
 
-def write_failed(path: Path, err: OSError) -> RunFolderError:
-    """The one-line error of a failed write of ``path`` (a full disk, a quota, a lost mount): what the OS said
-    and the free space left there."""
-    return RunFolderError(f"{path}: could not be written ({err.strerror or err}); {free_space(path)} free there")
+class RunWriteError(RunFolderError):
+    """A write into a run folder failed (a full disk, a quota, a lost mount) after the run started."""
+
+
+def write_failed(path: Path, err: OSError) -> RunWriteError:
+    """The one-line error of a failed write of ``path``: what the OS said and the free space left there."""
+    return RunWriteError(f"{path}: could not be written ({err.strerror or err}); {free_space(path)} free there")
 
 
 def now() -> str:

@@ -60,6 +60,7 @@ from unizero_mt.run_files import (
     TRAIN_COLUMNS,
     CsvLog,
     RunFolderError,
+    RunWriteError,
     read_config,
     read_rows,
     write_failed,
@@ -487,6 +488,9 @@ def main(cfg: DictConfig) -> None:
     except ConfigError as err:
         print(f"config error: {err}", file=sys.stderr)
         sys.exit(2)
+    except RunWriteError as err:  # the run had started: run.json says failed
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
     except RunFolderError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -9,11 +9,15 @@ states, every RNG stream inside the envs (no-op starts, ALE's, dm_control's task
 (returns, lengths, lives) and the current observations, whatever the benchmark.
 
 Replaying costs the env steps without any search (a small part of collection's time); the log is two
-bytes per env per step for discrete actions, the action vector for continuous ones.
+bytes per env per step for discrete actions, the action vector for continuous ones. A CRC of every
+observation the envs gave is kept beside it: a replay that does not give the same CRC names an env that
+is not deterministic, whose resumed run cannot be the saved one.
 """
 from __future__ import annotations
 
 from typing import Any, Protocol
+
+import zlib
 
 import numpy as np
 
@@ -42,9 +46,14 @@ class EnvLog:
         self.steps = 0  # batches of actions sent
         self.resets: list[int] = []  # the number of steps sent before each reset
         self._actions: np.ndarray | None = None  # [capacity, N] int16 or [capacity, N, A] float, first `steps` used
+        self.digest = 0  # CRC-32 of every observation the envs gave, in order (``observe``)
 
     def reset(self) -> None:
         self.resets.append(self.steps)
+
+    def observe(self, obs: np.ndarray) -> None:
+        """Fold the observations [N, ...] that a reset or a step gave into ``digest``."""
+        self.digest = zlib.crc32(np.ascontiguousarray(obs).tobytes(), self.digest)
 
     def send(self, actions: np.ndarray) -> None:
         """Record one step's actions [N] (discrete) or [N, A] (continuous), as sent."""
@@ -63,30 +72,31 @@ class EnvLog:
         return np.zeros((0,), np.int16) if self._actions is None else self._actions[:self.steps].copy()
 
     def state_dict(self) -> dict[str, Any]:
-        return {"seed": self.seed, "actions": self.actions(), "resets": np.asarray(self.resets, np.int64)}
+        return {"seed": self.seed, "actions": self.actions(), "resets": np.asarray(self.resets, np.int64),
+                "digest": self.digest}
 
     @staticmethod
     def from_state(state: dict[str, Any]) -> EnvLog:
         log = EnvLog(int(state["seed"]))
         actions = np.asarray(state["actions"])
         log.resets = [int(r) for r in state["resets"]]
+        log.digest = int(state["digest"])
         if len(actions):
             log._actions, log.steps = actions.copy(), len(actions)
         return log
 
-    def replay(self, env: BatchedEnvs) -> np.ndarray | None:
-        """Make the logged calls on ``env``, freshly built with ``seed``; returns the observations they end on
-        (None when nothing was logged)."""
+    def replay(self, env: BatchedEnvs) -> bool:
+        """Make the logged calls on ``env``, freshly built with ``seed``; whether it gave the same observations."""
         actions = self.actions()
         resets = iter(self.resets + [-1])
         at_reset = next(resets)
-        obs = None
+        digest = 0
         for step in range(self.steps + 1):
             while at_reset == step:
-                obs = env.reset()
+                digest = zlib.crc32(np.ascontiguousarray(env.reset()).tobytes(), digest)
                 at_reset = next(resets)
             if step < self.steps:
                 sent = actions[step]
                 env.send(sent.astype(np.int64) if np.issubdtype(sent.dtype, np.integer) else sent)
-                obs = env.recv().obs
-        return obs
+                digest = zlib.crc32(np.ascontiguousarray(env.recv().obs).tobytes(), digest)
+        return digest == self.digest
