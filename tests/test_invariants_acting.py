@@ -28,7 +28,10 @@ from unizero_mt.train_state import TrainState
 CPU = torch.device("cpu")
 RUN = ["train.warmup_env_steps=8", "train.replay_ratio=0.25", "train.collect_steps_per_iter=4",
        "train.reanalyze_freq=0", "train.buffer_capacity=200", "eval.interval=1000", "train.checkpoint_interval=1000",
-       "train.env_steps=1000"]
+       "train.env_steps=1000",
+       # no health probe: its forward passes rebuild the search's cached packed weights, which would hide a
+       # stale cache from the acting check below (health.py checks acting with the probe on, its own way)
+       "train.health.enabled=false"]
 COLLECT_STEPS = 12  # 24 env steps per task: 6 updates owed
 
 
