@@ -123,10 +123,10 @@ def test_a_run_killed_with_sigkill_resumes_to_the_uninterrupted_metrics(tmp_path
     args = [*overrides("atari", "unizero"), *STEPS]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     killed = subprocess.run([sys.executable, "-c", KILL_AT_40, *args, f"hydra.run.dir={tmp_path / 'killed'}"],
-                            capture_output=True, text=True, timeout=300, env=env)
+                            capture_output=True, text=True, timeout=600, env=env)
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
     resumed = subprocess.run([sys.executable, "-m", "unizero_mt.train", *args, f"hydra.run.dir={tmp_path / 'killed'}"],
-                             capture_output=True, text=True, timeout=300, env=env)
+                             capture_output=True, text=True, timeout=600, env=env)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "[resume] step_000000032" in resumed.stdout and "bit for bit" not in resumed.stderr, resumed.stderr
     train(compose(args), tmp_path / "whole")

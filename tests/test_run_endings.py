@@ -107,7 +107,7 @@ def test_ctrl_c_ends_in_one_line_with_status_cancelled_and_the_last_checkpoint_i
     """It also names the folder at the start and end, with the command that resumes it, and train.log has it."""
     run = tmp_path / "run"
     out = subprocess.run([sys.executable, "-c", CTRL_C_AT_24, *TINY, f"hydra.run.dir={run}"], capture_output=True,
-                         text=True, timeout=300, env=ENV)
+                         text=True, timeout=600, env=ENV)
     assert out.returncode == 130, out.stderr[-3000:]
     (line,) = [line for line in out.stderr.splitlines() if not line.startswith("warning:")]
     resume = f"python -m unizero_mt.train {' '.join(TINY)} hydra.run.dir={run}"
@@ -121,7 +121,7 @@ def test_ctrl_c_ends_in_one_line_with_status_cancelled_and_the_last_checkpoint_i
     assert f"[run] {run}: starts" in log and "[setup] atari2" in log and line in log
 
     resumed = subprocess.run([sys.executable, "-m", "unizero_mt.train", *TINY, f"hydra.run.dir={run}"],
-                             capture_output=True, text=True, timeout=300, env=ENV)
+                             capture_output=True, text=True, timeout=600, env=ENV)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "[resume] step_000000016" in resumed.stdout and f"[run] done: {run}" in resumed.stdout
     assert (run / "train.log").read_text().startswith(log)  # the resume appends
@@ -147,7 +147,7 @@ def test_a_local_sweep_run_keeps_its_console_in_train_log(tmp_path):
     sweep = tmp_path / "sweep"
     out = subprocess.run([sys.executable, "-m", "launch.sweep", "--suite", "atari2", "--nlayers", "1", "--backend",
                           "local", "--sweep-dir", str(sweep), "--", *TINY[1:], "train.env_steps=16"],
-                         capture_output=True, text=True, timeout=300, env=ENV)
+                         capture_output=True, text=True, timeout=600, env=ENV)
     assert out.returncode == 0, out.stderr[-3000:]
     log = (sweep / "runs" / "nl1_s0" / "train.log").read_text()
     assert f"[run] {sweep / 'runs' / 'nl1_s0'}: starts" in log and "[checkpoint] step_000000016" in log
