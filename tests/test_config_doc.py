@@ -21,12 +21,20 @@ def test_the_generated_files_are_up_to_date():
     assert stale == [], f"{', '.join(stale)} out of date: run `python -m unizero_mt.config_doc` and commit the result"
 
 
+def _leaf_keys(prefix: str, obj) -> list[str]:
+    """Every dotted key under a config dataclass, nested ones (train.health.*) flattened."""
+    keys = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        keys += _leaf_keys(f"{prefix}.{f.name}", value) if dataclasses.is_dataclass(value) else [f"{prefix}.{f.name}"]
+    return keys
+
+
 def test_every_key_is_in_the_reference_with_its_default():
     doc = config_doc.render_doc()
     for part in dataclasses.fields(Config):
-        section = part.default_factory()  # type: ignore[misc]
-        for f in dataclasses.fields(section):
-            assert f"| `{part.name}.{f.name}` | `" in doc, f"{part.name}.{f.name} is missing from docs/config.md"
+        for key in _leaf_keys(part.name, part.default_factory()):  # type: ignore[misc]
+            assert f"| `{key}` | `" in doc, f"{key} is missing from docs/config.md"
     assert "| `train.lr` | `1e-4` | 1e-4 |" in doc and "| `train.reanalyze_freq` | `0.02 (1/50)` |" in doc
     assert "`group_kl`: KL(target" in doc  # enum members carry their comments
     assert all(key.count(".") == 1 for key in config_doc.PAPER)

@@ -112,6 +112,9 @@ def representation(model: nn.Module, w: DeviceWindows, games: list[str], tasks: 
         if len(rows) < 2:
             continue
         zs = z[torch.from_numpy(rows)].float()
+        if not torch.isfinite(zs).all():  # a diverging run: its signals say so as NaN
+            out[(task, "latent_cosine")] = out[(task, "latent_rank")] = float("nan")
+            continue
         unit = torch.nn.functional.normalize(zs, dim=-1)
         cos = unit @ unit.T
         n = len(rows)
