@@ -145,3 +145,23 @@ def test_analysis_draws_a_run_s_signals_and_names_its_crossings(tmp_path, capsys
     out = capsys.readouterr().out
     assert (tmp_path / "figs" / "run_a_health.png").is_file()
     assert f"latent_gap of Pong is 0 at update {after + 100}" in out and "acting_error" not in out.split("wrote")[0]
+
+
+def test_analysis_draws_the_gradient_conflict_of_runs_side_by_side(tmp_path, capsys):
+    from analysis import health as analysis_health
+
+    run = tmp_path / "mt"
+    (run / "metrics").mkdir(parents=True)
+    (run / "run.json").write_text("{}")
+    (run / "config.yaml").write_text("tasks:\n  games: [MinAtarBreakout, MinAtarSeaquest]\n")
+    rows = ["update,env_steps,task,signal,value"] + [
+        line for u in (500, 1000) for line in (f"{u},{4 * u},all,grad_cosine_0_1,0.1", f"{u},{4 * u},all,grad_cosine,0.1",
+                                               f"{u},{4 * u},MinAtarBreakout,grad_share,0.4",
+                                               f"{u},{4 * u},MinAtarSeaquest,grad_share,0.6")]
+    (run / "metrics" / "health.csv").write_text("\n".join(rows) + "\n")
+    analysis_health.main([str(run), "--conflict", str(tmp_path / "conflict")])
+    assert (tmp_path / "conflict.png").stat().st_size > 0
+    with pytest.raises(SystemExit):  # a run without per-task gradients (single-task) is named, exit 2
+        (run / "metrics" / "health.csv").write_text("update,env_steps,task,signal,value\n1,4,all,latent_gap,0.5\n")
+        analysis_health.main([str(run), "--conflict", str(tmp_path / "c2")])
+    assert "no per-task gradient cosines" in capsys.readouterr().err
