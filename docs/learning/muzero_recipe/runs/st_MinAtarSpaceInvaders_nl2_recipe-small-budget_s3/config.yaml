@@ -1,0 +1,116 @@
+tasks:
+  name: MinAtarSpaceInvaders
+  games:
+  - MinAtarSpaceInvaders
+  full_action_space: false
+env:
+  backend: ale_vector
+  num_envs: 8
+  frame_skip: 4
+  noop_max: 30
+  sticky_action_prob: 0.0
+  max_episode_frames: 108000
+  life_loss: episode
+  clip_rewards: true
+  num_threads: 1
+  dmc_action_repeat: 2
+  dmc_episode_frames: 1000
+  minatar_obs: planes
+  memory_length: 60
+model:
+  kind: muzero
+  latent_dim: 128
+  nlayer: 2
+  nhead: 4
+  dropout: 0.1
+  encoder_channels: 16
+  encoder_res_blocks: 1
+  plane_channels: 16
+  plane_res_blocks: 0
+  latent_norm: simnorm
+  simnorm_dim: 8
+  simnorm_temperature: 1.0
+  head_hidden: 128
+  heads: per_task
+  support_bins: 101
+  support_eps: 0.001
+  ssl_proj_dim: 256
+  ssl_pred_dim: 64
+  policy_log_std_min: -5.0
+search:
+  num_simulations: 16
+  num_sampled_actions: 20
+  c1: 1.25
+  c2: 19652.0
+  dirichlet_alpha: 0.3
+  noise_weight: 0.25
+  temperature: 0.25
+  discount: 0.997
+  infer_context: 0
+  static_shapes: false
+  cuda_graph: false
+train:
+  env_steps: 20000
+  recipe: small_budget
+  horizon: 10
+  task_batch_size: 32
+  td_steps: 5
+  optimizer: adamw
+  lr: 0.0003
+  lr_schedule: constant
+  lr_boundaries:
+  - 25000.0
+  - 50000.0
+  lr_boundary_unit: updates
+  task_loss_reduction: mean
+  sgd_momentum: 0.9
+  weight_decay: 0.0001
+  adam_beta1: 0.9
+  adam_beta2: 0.95
+  grad_clip: 5.0
+  replay_ratio: 0.25
+  reanalyze_freq: 0.0
+  reanalyze_batch_size: 160
+  reanalyze_partition: 0.75
+  target: hard
+  target_momentum: 0.05
+  hard_update_interval: 100
+  bootstrap_from_window_start: false
+  latent_loss: group_kl
+  latent_coef: 2.0
+  reward_coef: 1.0
+  policy_coef: 1.0
+  value_coef: 0.25
+  entropy_coef: 0.0
+  augmentation: shift
+  buffer_capacity: 20000
+  warmup_env_steps: 1000
+  collect_steps_per_iter: 25
+  checkpoint_interval: 2500
+  keep_checkpoints: 2
+  device: cpu
+  precision: auto
+  cpu_threads: 1
+  tf32: true
+  prefetch: true
+  dist_timeout_s: 10800.0
+  seed: 3
+  resume: true
+  overwrite: false
+  max_skipped_updates: 100
+  max_skipped_fraction: 0.5
+  allow_oversubscribe: false
+  health:
+    enabled: true
+    strict: true
+    probe_windows: 8
+    interval: 500
+eval:
+  interval: 5000
+  episodes: 8
+  max_episode_steps: 2000
+  max_wall_s: 3600.0
+logging:
+  wandb: disabled
+  wandb_project: unizero-mt
+  progress_interval_s: 30.0
