@@ -9,7 +9,7 @@ import torch.nn.functional as F
 
 import unizero_mt.learn.learner as learner_module
 import unizero_mt.train as train_module
-from unizero_mt.health import THRESHOLDS, HealthMonitor, relative_gap, update_signals
+from unizero_mt.health import THRESHOLDS, HealthMonitor, merge_ranks, relative_gap, update_signals
 from unizero_mt.hydra_app import compose
 from unizero_mt.model.packed_linear import MKL_PACKED, PACK_MAX_ROWS, PackedLinear
 from unizero_mt.train import train
@@ -55,7 +55,10 @@ def test_stale_packed_weights_stop_the_run_at_the_first_update_phase(tmp_path, m
         train(compose(RUN), tmp_path)
     info = (tmp_path / "run.json").read_text()
     assert '"status": "failed"' in info and "acting_error" in info
-    assert len({r["update"] for r in health_rows(tmp_path)}) <= 1  # caught after the first phase with updates
+    # The failing value is logged. Caught within two phases: a probe whose row count the actor never used packs a
+    # fresh copy the first time, so the stale copy shows at the second probe (at once when the counts match).
+    acting = [(int(r["update"]), float(r["value"])) for r in health_rows(tmp_path) if r["signal"] == "acting_error"]
+    assert len(acting) <= 2 and acting[-1][1] > 1e-5
 
 
 def test_an_actor_on_a_frozen_copy_of_the_model_stops_the_run(tmp_path, monkeypatch):
@@ -155,7 +158,8 @@ def test_analysis_draws_the_gradient_conflict_of_runs_side_by_side(tmp_path, cap
     (run / "run.json").write_text("{}")
     (run / "config.yaml").write_text("tasks:\n  games: [MinAtarBreakout, MinAtarSeaquest]\n")
     rows = ["update,env_steps,task,signal,value"] + [
-        line for u in (500, 1000) for line in (f"{u},{4 * u},all,grad_cosine_0_1,0.1", f"{u},{4 * u},all,grad_cosine,0.1",
+        line for u in (500, 1000) for line in (f"{u},{4 * u},all,grad_cosine_0_1,0.1",
+                                               f"{u},{4 * u},all,grad_cosine,0.1",
                                                f"{u},{4 * u},MinAtarBreakout,grad_share,0.4",
                                                f"{u},{4 * u},MinAtarSeaquest,grad_share,0.6")]
     (run / "metrics" / "health.csv").write_text("\n".join(rows) + "\n")
@@ -165,3 +169,10 @@ def test_analysis_draws_the_gradient_conflict_of_runs_side_by_side(tmp_path, cap
         (run / "metrics" / "health.csv").write_text("update,env_steps,task,signal,value\n1,4,all,latent_gap,0.5\n")
         analysis_health.main([str(run), "--conflict", str(tmp_path / "c2")])
     assert "no per-task gradient cosines" in capsys.readouterr().err
+
+
+def test_ranks_that_split_the_tasks_merge_into_one_set_of_signals():
+    merged = merge_ranks([{("Pong", "latent_gap"): 0.4, ("all", "latent_gap"): 0.4, ("all", "acting_error"): 1e-9},
+                          {("Boxing", "latent_gap"): 0.2, ("all", "latent_gap"): 0.2, ("all", "acting_error"): 0.3}])
+    assert merged[("Pong", "latent_gap")] == 0.4 and merged[("Boxing", "latent_gap")] == 0.2
+    assert merged[("all", "latent_gap")] == pytest.approx(0.3) and merged[("all", "acting_error")] == 0.3

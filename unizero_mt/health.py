@@ -126,8 +126,8 @@ class HealthChecks:
 
     def after_phase(self, learner: Learner, actor_model: nn.Module, replays: list[TaskReplay],
                     results: list[Update], updates_before: int) -> dict[tuple[str, str], float]:
-        """Every signal of the phase whose updates took the count from ``updates_before`` to ``learner.updates``;
-        raises ``HealthCheckFailed`` on an acting mismatch when ``train.health.strict``."""
+        """Every signal of the phase whose updates took the count from ``updates_before`` to ``learner.updates``
+        (this process's; ``merge_ranks`` joins those of processes that split the tasks, ``enforce`` acts on them)."""
         signals = update_signals(self.games, results)
         if not self.health.enabled or not results:
             return signals
@@ -137,8 +137,8 @@ class HealthChecks:
         devices = [device] if device.type == "cuda" else []
         with torch.random.fork_rng(devices=devices):
             w = to_device(sample_balanced(replays, self.health.probe_windows, window, rng), device)
-            error = acting_error(actor_model, learner.model, w, self.cfg.search.infer_context)
-            signals[("all", "acting_error")] = error
+            context_steps = self.cfg.search.infer_context
+            signals[("all", "acting_error")] = acting_error(actor_model, learner.model, w, context_steps)
             signals.update(representation(learner.model, w, self.games, self.tasks))
             interval = self.health.interval
             if learner.updates // interval > updates_before // interval:
@@ -146,15 +146,34 @@ class HealthChecks:
                 signals.update(gradient_conflict(learner, w, self.games, self.tasks))
                 signals.update(search_signals(actor_model, w, learner.legal, self.cfg.search,
                                               self.cfg.search.infer_context, self.games, self.tasks))
-        if error > acting_tolerance(device) and not self.health.strict:
-            _warn(f"health: acting_error {error:.3g} after update {learner.updates}, above its tolerance "
-                  f"{acting_tolerance(device):g}: the actor acts with other weights than it learns")
-        elif error > acting_tolerance(device):
-            raise HealthCheckFailed(
-                f"health check acting_error: the acting search differs from the learner's forward of the same "
-                f"weights by {error:.3g} (tolerance {acting_tolerance(device):g}) after update {learner.updates}: "
-                "the actor acts with other weights than it learns. train.health.strict=false only warns")
         return signals
+
+
+def enforce(signals: dict[tuple[str, str], float], strict: bool, update: int, device: torch.device) -> None:
+    """The acting check on a phase's (merged) signals: ``HealthCheckFailed`` when ``strict``, else a warning.
+    Every process calls it on the same merged signals, so all stop together."""
+    error = signals.get(("all", "acting_error"), 0.0)
+    tolerance = acting_tolerance(device)
+    if not error > tolerance:
+        return
+    if not strict:
+        _warn(f"health: acting_error {error:.3g} after update {update}, above its tolerance {tolerance:g}: the "
+              "actor acts with other weights than it learns")
+        return
+    raise HealthCheckFailed(
+        f"health check acting_error: the acting search differs from the learner's forward of the same weights by "
+        f"{error:.3g} (tolerance {tolerance:g}) after update {update}: the actor acts with other weights than it "
+        "learns. train.health.strict=false only warns")
+
+
+def merge_ranks(parts: list[dict[tuple[str, str], float]]) -> dict[tuple[str, str], float]:
+    """The signals of processes that split the tasks, as one: a task's signals come from the one rank that trains
+    it; a key every rank reports (``all``) is the ranks' mean, ``acting_error`` their worst."""
+    seen: dict[tuple[str, str], list[float]] = {}
+    for part in parts:
+        for key, value in part.items():
+            seen.setdefault(key, []).append(value)
+    return {key: max(v) if key[1] == "acting_error" else float(np.mean(v)) for key, v in seen.items()}
 
 
 def _warn(message: str) -> None:

@@ -49,7 +49,7 @@ from unizero_mt.distributed import (
 )
 from unizero_mt.evaluate import evaluate
 from unizero_mt.extras import as_missing_extra, require_for_games
-from unizero_mt.health import HealthCheckFailed, HealthChecks, HealthMonitor
+from unizero_mt.health import HealthCheckFailed, HealthChecks, HealthMonitor, enforce, merge_ranks
 from unizero_mt.hydra_app import CONFIG_DIR, preflight, to_typed
 from unizero_mt.learn.learner import updates_due
 from unizero_mt.metrics import Progress, Wandb, eval_rows, eval_summary, fmt, train_rows
@@ -309,13 +309,14 @@ class Trainer:
         rows = [row for part in gather_objects(train_rows(learner.updates, s.env_steps, s.games, results), self.ctx)
                 for row in part]
         found = self.health_checks.after_phase(learner, self.actor.model, s.replays, results, updates_before)
-        signals = {key: v for part in gather_objects(found, self.ctx) for key, v in part.items()}
+        signals = merge_ranks(gather_objects(found, self.ctx))
         if self.ctx.is_main:
             self.train_log.append(rows)
             self.health.record(learner.updates, s.env_steps, signals)
             self.wandb.log({f"health/{task}/{name}": v for (task, name), v in signals.items()}, step=s.env_steps)
             self.wandb.log({f"train/{k}": rows[-1][k] for k in ("loss_total", "loss_latent", "loss_value")
                             if rows[-1][k] != ""}, step=s.env_steps)
+        enforce(signals, tc.health.strict, learner.updates, self.device)  # after the failing value is logged
         if learner.skipped_in_a_row >= tc.max_skipped_updates:
             raise TrainingDiverged(
                 f"train.max_skipped_updates: {learner.skipped_in_a_row} updates in a row had a non-finite loss or "
